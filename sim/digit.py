@@ -200,3 +200,41 @@ class DigitModel:
 
     def read(self, client: int, gel_pos, gel_rot, ignore=()) -> np.ndarray:
         return resize_for_policy(self.read_native(client, gel_pos, gel_rot, ignore))
+
+
+def plot_sequence(out: str, radius_mm: float = 6.0) -> None:
+    """A sphere approaches the gel, presses in deeper, then slides: six native frames in a row."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    client = p.connect(p.DIRECT)
+    shape = p.createCollisionShape(p.GEOM_SPHERE, radius=radius_mm * 1e-3, physicsClientId=client)
+    sphere = p.createMultiBody(0, shape, physicsClientId=client)
+    model = DigitModel(seed=0)
+    steps = [(0, 0, -1.0), (0, 0, 0.3), (0, 0, 0.8), (0, 0, 1.5), (3, 1.5, 1.5), (6, 3, 1.0)]  # x, y, depth mm
+    fig, axes = plt.subplots(1, len(steps), figsize=(3 * len(steps), 2.6), constrained_layout=True)
+    for ax, (x, y, depth) in zip(axes, steps):
+        centre = [x * 1e-3, y * 1e-3, (radius_mm - depth) * 1e-3]
+        p.resetBasePositionAndOrientation(sphere, centre, [0, 0, 0, 1], physicsClientId=client)
+        ax.imshow(model.read_native(client, [0, 0, 0], [0, 0, 0, 1]))
+        ax.set_title(f"x {x:g}, y {y:g} mm, depth {depth:g} mm" if depth > 0 else "no contact", fontsize=9)
+        ax.axis("off")
+    p.disconnect(client)
+    fig.suptitle(f"DIGIT model: a {2 * radius_mm:g} mm sphere pressed into the gel, then sliding", fontsize=10)
+    fig.savefig(out, dpi=50)
+
+
+def main(argv=None) -> None:
+    parser = argparse.ArgumentParser(description="DIGIT model utilities")
+    sub = parser.add_subparsers(dest="command", required=True)
+    plot = sub.add_parser("plot", help="save a DIGIT image sequence to a PNG")
+    plot.add_argument("--out", default="docs/digit_seq.png")
+    args = parser.parse_args(argv)
+    plot_sequence(args.out)
+    print(f"wrote {args.out}")
+
+
+if __name__ == "__main__":
+    main()

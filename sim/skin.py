@@ -41,12 +41,17 @@ def dipole_field(moments: np.ndarray, positions: np.ndarray, points: np.ndarray)
             raise ValueError(f"{name} must have shape (N, 3), got {a.shape}")
     if len(moments) != len(positions):
         raise ValueError(f"{len(moments)} moments but {len(positions)} positions")
+    r = points[:, None, :] - positions[None, :, :]
+    if np.any(np.einsum("pnk,pnk->pn", r, r) == 0.0):
+        raise ValueError("a field point coincides with a dipole (the field is singular there)")
+    return _dipole_field(moments, positions, points)
+
+
+def _dipole_field(moments: np.ndarray, positions: np.ndarray, points: np.ndarray) -> np.ndarray:
+    """dipole_field without the input checks, for the skin's hot loop (dipoles never reach the chips)."""
     # component form on (P, N) arrays: several times faster than (P, N, 3) einsums at this size
     rx, ry, rz = (points[:, k : k + 1] - positions[:, k] for k in range(3))
-    r2 = rx * rx + ry * ry + rz * rz
-    if not np.all(r2 > 0.0):
-        raise ValueError("a field point coincides with a dipole (the field is singular there)")
-    inv_r2 = 1.0 / r2
+    inv_r2 = 1.0 / (rx * rx + ry * ry + rz * rz)
     inv_r3 = inv_r2 * np.sqrt(inv_r2)
     a = 3.0 * (rx * moments[:, 0] + ry * moments[:, 1] + rz * moments[:, 2]) * inv_r2 * inv_r3
     b = np.stack([(a * rx).sum(1), (a * ry).sum(1), (a * rz).sum(1)], 1) - inv_r3 @ moments
@@ -214,7 +219,7 @@ class SkinModel:
         c = _check_contacts(contacts)
         if len(c):
             moved = self._pos + displacements(c, self._pos[:, :2], self._zeta, self._h, self.params)
-            b = dipole_field(self._moments, moved * 1e-3, self._chips_m)
+            b = _dipole_field(self._moments, moved * 1e-3, self._chips_m)
         else:
             b = self._rest_t
         rot = np.eye(3) if finger_rot is None else np.asarray(finger_rot, dtype=float)
@@ -236,3 +241,61 @@ class SkinModel:
             ut = ut + self._drift_ut + self._noise_ut * self._rng.standard_normal(SKIN_DIM)
             ut = np.round(ut / self._lsb_ut) * self._lsb_ut
         return np.clip(ut, -self._range_ut, self._range_ut).astype(np.float32)
+
+
+def plot_response_map(out: str, force_n: float = 1.0, shear_n: float = 1.0, half_mm: float = 12.0, n: int = 41) -> None:
+    """Each chip's change as a press (row 1: Bz, row 2: in-plane) and then a +x shear on that press
+    (row 3: |dB|) is swept across the pad."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    model = SkinModel(noise=False)
+    rest = model.read(np.zeros((0, 5))).reshape(-1, 3)
+    xs = np.linspace(-half_mm, half_mm, n)
+    press, shear = np.zeros((n, n, len(SKIN_CHIPS), 3)), np.zeros((n, n, len(SKIN_CHIPS), 3))
+    for i, y in enumerate(xs):
+        for j, x in enumerate(xs):
+            pressed = model.read([[x, y, force_n, 0, 0]]).reshape(-1, 3)
+            press[i, j] = pressed - rest
+            shear[i, j] = model.read([[x, y, force_n, shear_n, 0]]).reshape(-1, 3) - pressed
+    rows = [
+        (press[..., 2], f"dBz, {force_n:g} N press (uT)"),
+        (np.hypot(press[..., 0], press[..., 1]), "|dBxy|, same press (uT)"),
+        (np.linalg.norm(shear, axis=-1), f"|dB|, +{shear_n:g} N x-shear on it (uT)"),
+    ]
+    chips = chip_positions_mm(model.params)
+    fig, axes = plt.subplots(3, len(SKIN_CHIPS), figsize=(13, 8), constrained_layout=True)
+    for r, (maps, label) in enumerate(rows):
+        lim = np.abs(maps).max()
+        for c, name in enumerate(SKIN_CHIPS):
+            ax = axes[r, c]
+            cmap = "RdBu_r" if r == 0 else "viridis"
+            im = ax.imshow(maps[..., c], origin="lower", extent=(-half_mm, half_mm, -half_mm, half_mm), cmap=cmap,
+                           vmin=-lim if r == 0 else 0, vmax=lim)
+            ax.plot(chips[:, 0], chips[:, 1], "k+", ms=6)
+            ax.plot(*chips[c, :2], "wo", mfc="none", ms=9)
+            ax.set_xticks([-10, 0, 10])
+            ax.set_yticks([-10, 0, 10])
+            if r == 0:
+                ax.set_title(name)
+        fig.colorbar(im, ax=axes[r, :], shrink=0.9, label=label)
+    fig.suptitle("AnySkin model: chip response vs contact position (pad frame, mm; + = chips, o = this chip)")
+    fig.savefig(out, dpi=70)
+
+
+def main(argv=None) -> None:
+    parser = argparse.ArgumentParser(description="AnySkin model utilities")
+    sub = parser.add_subparsers(dest="command", required=True)
+    plot = sub.add_parser("plot", help="save the response map of every chip to a PNG")
+    plot.add_argument("--out", default="docs/skin_map.png")
+    plot.add_argument("--force", type=float, default=1.0, help="press force, N")
+    plot.add_argument("--shear", type=float, default=1.0, help="shear added on the press, N")
+    args = parser.parse_args(argv)
+    plot_response_map(args.out, args.force, args.shear)
+    print(f"wrote {args.out}")
+
+
+if __name__ == "__main__":
+    main()

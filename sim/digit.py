@@ -48,7 +48,8 @@ def _light_fields(p_: DigitParams, h: int, w: int) -> tuple[np.ndarray, np.ndarr
     y = p_.view_h_mm / 2 - (np.arange(h) + 0.5) / h * p_.view_h_mm
     gx, gy = np.meshgrid(x, y)
     az = np.deg2rad(np.asarray(p_.light_azimuth_deg))
-    lights = np.stack([p_.light_radius_mm * np.cos(az), p_.light_radius_mm * np.sin(az), np.full(3, p_.light_height_mm)], 1)
+    r = p_.light_radius_mm
+    lights = np.stack([r * np.cos(az), r * np.sin(az), np.full(3, p_.light_height_mm)], 1)
     to_light = lights[:, None, None, :] - np.stack([gx, gy, np.zeros_like(gx)], -1)[None]
     d2 = np.einsum("khwj,khwj->khw", to_light, to_light)
     rim2 = p_.light_radius_mm**2 + p_.light_height_mm**2
@@ -101,7 +102,9 @@ def _shader(p_: DigitParams) -> _Shader:
     return _SHADERS[p_]
 
 
-def digit_image(penetration_mm: np.ndarray, rng: np.random.Generator | None = None, params: DigitParams | None = None) -> np.ndarray:
+def digit_image(
+    penetration_mm: np.ndarray, rng: np.random.Generator | None = None, params: DigitParams | None = None
+) -> np.ndarray:
     """(240, 320, 3) uint8 DIGIT frame from a penetration map (H, W) in mm (>= 0 into the gel).
 
     rng=None gives the noise-free image (deterministic); otherwise Gaussian pixel noise is drawn from rng.

@@ -228,7 +228,8 @@ class SkinModel:
         return b + rot @ self._earth_t
 
     def read(self, contacts, finger_rot=None, t: float | None = None) -> np.ndarray:
-        """(15,) float32 uT. contacts (N, 5) in the pad frame; finger_rot world -> pad; t seconds since reset."""
+        """(15,) float32 uT. contacts (N, 5) in the pad frame; finger_rot world -> pad; t seconds since
+        reset advances the drift (t=None holds it; noise=False has none)."""
         b = self.field_t(contacts, finger_rot)
         ut = np.einsum("cij,cj->ci", self._frames, b).ravel() * 1e6
         if self.noise:

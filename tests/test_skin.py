@@ -31,7 +31,8 @@ def delta(model, contacts, base=NONE):
 
 def patch(normal, shear_x=0.0, shear_y=0.0, half=6.0, cx=0.0, cy=0.0):
     """The four corners of a square contact patch sharing the forces equally (as the simulator passes them)."""
-    return np.array([[cx + sx * half, cy + sy * half, normal / 4, shear_x / 4, shear_y / 4] for sx in (-1, 1) for sy in (-1, 1)])
+    corners = [(sx, sy) for sx in (-1, 1) for sy in (-1, 1)]
+    return np.array([[cx + sx * half, cy + sy * half, normal / 4, shear_x / 4, shear_y / 4] for sx, sy in corners])
 
 
 # --- dipole_field -------------------------------------------------------------------

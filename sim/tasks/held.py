@@ -43,8 +43,8 @@ class InsertionScene:
     holes: list[tuple]
     top: float
     depth: float
-    tol: float = 0.25 * MM
-    tilt_max: float = 4.0
+    tol: float = 0.1 * MM  # only contact softness: a 0.1 mm rim overlap pressed in at 80 N showed 0.14-0.19 mm
+    tilt_max: float = 4.0  # a 16 mm blade in a 0.5 mm-a-side slot cannot tilt more than 3.6 deg
     pen_max: float = 0.5 * MM
     max_pen: float = 0.0
 

@@ -15,12 +15,12 @@ SUBSTEPS = 4
 SOLVER_ITERATIONS = 100
 
 
-def physics() -> tuple[int, int]:
-    """(client, table body)."""
+def physics(substeps: int = SUBSTEPS, iterations: int = SOLVER_ITERATIONS) -> tuple[int, int]:
+    """(client, table body); fewer substeps/iterations give the harsh settings that let pins through walls."""
     client = p.connect(p.DIRECT)
     p.setGravity(0, 0, -9.81, physicsClientId=client)
-    p.setPhysicsEngineParameter(fixedTimeStep=1.0 / PHYSICS_HZ, numSubSteps=SUBSTEPS,
-                                numSolverIterations=SOLVER_ITERATIONS, physicsClientId=client)
+    p.setPhysicsEngineParameter(fixedTimeStep=1.0 / PHYSICS_HZ, numSubSteps=substeps,
+                                numSolverIterations=iterations, physicsClientId=client)
     shape = p.createCollisionShape(p.GEOM_BOX, halfExtents=[0.5, 0.5, 0.02], physicsClientId=client)
     table = p.createMultiBody(0, shape, -1, [0.45, 0.0, -0.02], physicsClientId=client)
     p.changeDynamics(table, -1, lateralFriction=0.5, physicsClientId=client)

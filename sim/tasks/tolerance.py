@@ -1,0 +1,164 @@
+"""Physics evidence that alignment needs touch: how far off can a straight push still succeed?
+
+    python -m sim.tasks.tolerance --task plug     (usb, card, book)
+
+plug/usb/card: the held object hangs on the force-limited stand-in grip (no arm), exactly above its hole or
+slot but for a lateral error along one fixture axis (card: across the slot, or a yaw error), and is pushed
+straight down, carefully (12 N cap, command at most 1.5 mm ahead) and forcibly (30-80 N, command far ahead,
+also dragged sideways towards the hole). Each row prints what the success check says, and why.
+book: a floating fingertip presses the red book's top edge with a set force and drags it towards the robot.
+"""
+from __future__ import annotations
+
+import argparse
+
+import numpy as np
+import pybullet as p
+
+from schema import PHYSICS_HZ
+from sim.tasks.card import FLOOR, SWIPE, TOP as READER_TOP, CardTask, card_boxes
+from sim.tasks.geom import MM, box_corners, rot, yaw_quat
+from sim.tasks.held import start_quat
+from sim.tasks.standin import FloatingGrip, physics, push, step
+
+ZERO_GRASP = {"offset_x": 0.0, "offset_z": 0.0, "angle_deg": 0.0}
+CAREFUL = dict(force=12.0, lead=1.5 * MM)
+LEAD_IN = 5 * MM  # start with the tips this far above the surface
+
+
+def centred_config(task) -> dict:
+    return {"fixture": {"x": float(np.mean(task.grid_x)), "y": float(np.mean(task.grid_y)), "yaw_deg": 0.0},
+            "grasp": dict(ZERO_GRASP)}
+
+
+def insertion_start(task, client, config, variation, error_xy):
+    """Spawn with the pins over their holes but for error_xy (fixture frame, m); return (scene, tcp_pos).
+
+    With no grasp offset the held object's frame is world-aligned and sits at the TCP (yaw 0 tasks).
+    """
+    scene = task.spawn(client, config, variation, ((0, 0, 1), start_quat(0.0)))
+    pins = np.array([box_corners(b) for b in scene.pins])  # (pins, 8, 3), object frame
+    holes = np.array([[(h[0] + h[1]) / 2, (h[2] + h[3]) / 2] for h in scene.holes])
+    f = config["fixture"]
+    xy = np.array([f["x"], f["y"]]) + holes.mean(0) - pins[:, :, :2].mean((0, 1)) + np.asarray(error_xy)
+    tcp = np.array([xy[0], xy[1], scene.top + LEAD_IN - pins[:, :, 2].min()])
+    p.resetBasePositionAndOrientation(scene.held, tcp, (0, 0, 0, 1), physicsClientId=client)
+    return scene, tcp
+
+
+HARSH = dict(substeps=1, iterations=50)  # 240 Hz, 50 iterations: where REFERENCE 4 saw pins forced through walls
+
+
+def insertion_trial(task, error_xy, force, lead, drag=0.0, variation=None, harsh=False) -> dict:
+    """Push straight down to 18 mm past the surface (+ drag m towards the hole meanwhile); the check's verdict."""
+    client, _ = physics(**(HARSH if harsh else {}))
+    config = centred_config(task)
+    scene, tcp = insertion_start(task, client, config, variation, error_xy)
+    grip = FloatingGrip(client, scene.held, scene.grasp, tcp, start_quat(0.0), force)
+    err = np.asarray(error_xy, float)
+    toward = -err / np.linalg.norm(err) * drag if drag else np.zeros(2)
+    travel = np.array([toward[0], toward[1], -(LEAD_IN + 18 * MM)])
+    push(client, scene, grip, tcp, travel, float(np.linalg.norm(travel)), 0.01, force, lead)
+    ok, why = scene.status(grip.tcp_pose()[0])
+    out = {**scene.measure(), "ok": ok, "why": why}
+    p.disconnect(client)
+    return out
+
+
+def force_in(scene, client, error_xy, force: float = 80.0, seconds: float = 0.5):
+    """A constructed false insertion: teleport the held object to full depth, error_xy off its holes, so its pins
+    sit inside the walls, and hold it there at `force` - what a naive depth check would call inserted."""
+    pins = np.array([box_corners(b) for b in scene.pins])
+    holes = np.array([[(h[0] + h[1]) / 2, (h[2] + h[3]) / 2] for h in scene.holes])
+    fpos, fquat = p.getBasePositionAndOrientation(scene.fixture, physicsClientId=client)
+    local = np.r_[holes.mean(0) - pins[:, :, :2].mean((0, 1)) + np.asarray(error_xy),
+                  scene.top - scene.depth - 1 * MM - pins[:, :, 2].min()]
+    pos = np.asarray(fpos) + rot(fquat) @ local
+    p.resetBasePositionAndOrientation(scene.held, pos, fquat, physicsClientId=client)
+    grip = FloatingGrip(client, scene.held, scene.grasp, pos, start_quat(0.0), force)
+    step(client, scene, int(seconds * PHYSICS_HZ))
+    return grip
+
+
+def card_trial(error, yaw_deg, force, lead, variation=None) -> dict:
+    """Lower the card into the slot 35 mm before the head, error across the slot and yaw_deg off, then swipe
+    70 mm along it; the check's verdict (success needs the whole swipe in the slot)."""
+    task = CardTask()
+    client, _ = physics()
+    config = centred_config(task)
+    f = config["fixture"]
+    rpos, rquat = np.array([f["x"], f["y"], 0.0]), yaw_quat(0.0)
+    bottom = box_corners(card_boxes(variation)[1])[:, 2].min()
+    tcp = rpos + rot(rquat) @ np.array([error, -(SWIPE + 10 * MM), READER_TOP + LEAD_IN - bottom])
+    quat = start_quat(np.pi / 2 + np.radians(yaw_deg))
+    scene = task.spawn(client, config, variation, (tcp, quat))
+    grip = FloatingGrip(client, scene.held, scene.grasp, tcp, quat, force)
+    step(client, scene, 10)
+    depth = READER_TOP - FLOOR - 2 * MM  # down to 2 mm above the slot floor
+    push(client, scene, grip, tcp, (0, 0, -1), LEAD_IN + depth, 0.01, force, lead)
+    entered = scene.in_slot(scene.measure())
+    start = np.asarray(grip.tcp_pose()[0])
+    along = rot(rquat)[:, 1]
+    push(client, scene, grip, start, along, 2 * (SWIPE + 10 * MM), 0.05, force, lead)
+    ok, why = scene.status(grip.tcp_pose()[0])
+    out = {**scene.measure(), "entered": entered, "ok": ok, "why": why}
+    p.disconnect(client)
+    return out
+
+
+def fmt(m: dict) -> str:
+    why = f"  {m['why']}" if m["why"] else ""
+    return (f"{'SUCCESS' if m['ok'] else 'fail':7s} depth {m['depth'] / MM:6.2f} mm  outside {m['outside'] / MM:5.2f} mm"
+            f"  tilt {m['tilt']:4.1f} deg  max pen {m['max_pen'] / MM:4.2f} mm{why}")
+
+
+def insertion_report(task, variation=None) -> None:
+    print(f"{task.name}: clearance 0.5 mm a side; pushed straight down, careful = 12 N cap, command <= 1.5 mm ahead")
+    for axis, name in ((0, "x"), (1, "y")):
+        for e in (0.0, 0.25, 0.45, 0.6, 0.8, 1.0, 1.5, 2.0, 3.0):
+            xy = np.zeros(2)
+            xy[axis] = e * MM
+            print(f"  careful  {name} error {e:4.2f} mm: {fmt(insertion_trial(task, xy, **CAREFUL, variation=variation))}")
+    print("forced: command far ahead (free-running), capped at F; 'drag' also pulls 2 mm sideways towards the hole;"
+          " physics 960 Hz/100 iterations, or harsh 240 Hz/50 iterations")
+    for harsh in (False, True):
+        for e in (0.6, 1.0, 1.5):
+            for force in (30.0, 80.0):
+                for drag in (0.0, 2 * MM):
+                    m = insertion_trial(task, (e * MM, 0.0), force, None, drag, variation, harsh)
+                    print(f"  {'240' if harsh else '960'} Hz {force:3.0f} N {'drag' if drag else 'down'} x error"
+                          f" {e:4.2f} mm: {fmt(m)}")
+
+
+def card_report(variation=None) -> None:
+    print("card: 3 mm core in a 5 mm slot (1 mm a side); lowered then swiped 70 mm, careful = 12 N, <= 1.5 mm ahead")
+    for e in (0.0, 0.5, 0.9, 1.2, 1.5, 2.0, 3.0):
+        m = card_trial(e * MM, 0.0, **CAREFUL, variation=variation)
+        print(f"  careful  across error {e:4.2f} mm: entered {m['entered']!s:5}  {fmt(m)}")
+    for yaw in (0.5, 1.0, 1.5, 2.5, 4.0):
+        m = card_trial(0.0, yaw, **CAREFUL, variation=variation)
+        print(f"  careful  yaw error {yaw:4.1f} deg  : entered {m['entered']!s:5}  {fmt(m)}")
+    for e in (1.5, 3.0):
+        for force in (30.0, 80.0):
+            m = card_trial(e * MM, 0.0, force, None, variation)
+            print(f"  {force:3.0f} N forced across error {e:4.2f} mm: entered {m['entered']!s:5}  {fmt(m)}")
+
+
+def main(argv=None) -> None:
+    from sim.tasks import TASKS
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--task", required=True, choices=list(TASKS))
+    parser.add_argument("--variation", default=None)
+    args = parser.parse_args(argv)
+    task = TASKS[args.task]()
+    if args.task == "card":
+        card_report(args.variation)
+    elif args.task == "book":
+        from sim.tasks.pivot import pivot_report
+        pivot_report(args.variation)
+    else:
+        insertion_report(task, args.variation)
+
+
+if __name__ == "__main__":
+    main()

@@ -108,7 +108,7 @@ class HeldObjectTask(Task):
                           "offset_z": float(rng.uniform(-1, 1) * self.grasp_offset),
                           "angle_deg": float(rng.uniform(-1, 1) * self.grasp_angle)},
             }
-            if not any(self._near(cfg, h) for h in self.held_out):
+            if not any(self._near(cfg, h) for h in self.held_out_configs()):
                 return cfg
 
     def _near(self, a: dict, b: dict) -> bool:

@@ -72,7 +72,7 @@ def force_in(scene, client, error_xy, force: float = 80.0, seconds: float = 0.5)
     holes = np.array([[(h[0] + h[1]) / 2, (h[2] + h[3]) / 2] for h in scene.holes])
     fpos, fquat = p.getBasePositionAndOrientation(scene.fixture, physicsClientId=client)
     local = np.r_[holes.mean(0) - pins[:, :, :2].mean((0, 1)) + np.asarray(error_xy),
-                  scene.top - scene.depth - 1 * MM - pins[:, :, 2].min()]
+                  scene.top - scene.depth - 1 * MM - pins[:, :, 2].min(1).max()]  # shallowest tip
     pos = np.asarray(fpos) + rot(fquat) @ local
     p.resetBasePositionAndOrientation(scene.held, pos, fquat, physicsClientId=client)
     grip = FloatingGrip(client, scene.held, scene.grasp, pos, start_quat(0.0), force)

@@ -1,0 +1,213 @@
+"""Tasks without the arm: fixtures build at the grid corners, the checks accept real insertions and reject forced
+ones, configurations are fixed/disjoint/serialisable, bad variations fail clearly. Real PyBullet throughout."""
+import itertools
+import json
+
+import numpy as np
+import pybullet as p
+import pytest
+
+from sim.tasks import TASKS
+from sim.tasks.book import RACK_FRONT, BookTask, tilt
+from sim.tasks.geom import MM, rect_minus_holes
+from sim.tasks.standin import FloatingGrip, physics, step
+from sim.tasks.tolerance import CAREFUL, card_trial, centred_config, force_in, insertion_trial
+
+HELD = ("plug", "usb", "card")
+
+
+@pytest.fixture
+def client():
+    c, _ = physics()
+    yield c
+    p.disconnect(c)
+
+
+class StandInWorld:
+    """The Workcell API the tasks assume, played by the floating grip (no arm)."""
+
+    def __init__(self, client):
+        self.client, self.callbacks, self.grip, self.tcp = client, [], None, None
+
+    def reset_robot(self, tcp_pos, tcp_quat, opening):
+        assert 0.0 < opening < 0.09
+        self.tcp = (tcp_pos, tcp_quat)
+
+    def grasp(self, body, pos_in_tcp, quat_in_tcp, force):
+        self.grip = FloatingGrip(self.client, body, (pos_in_tcp, quat_in_tcp), *self.tcp, force)
+
+    def add_step_callback(self, fn):
+        self.callbacks.append(fn)
+
+    def tcp_pose(self):
+        return self.grip.tcp_pose() if self.grip else self.tcp
+
+    def step(self, n):
+        for _ in range(n):
+            p.stepSimulation(physicsClientId=self.client)
+            for fn in self.callbacks:
+                fn(self)
+
+
+def corner_configs(task):
+    for x, y, yaw in itertools.product(task.grid_x, task.grid_y, sorted(set(task.yaw_deg))):
+        yield {"fixture": {"x": x, "y": y, "yaw_deg": yaw},
+               "grasp": {"offset_x": 3 * MM, "offset_z": -3 * MM, "angle_deg": 1.0}}
+
+
+def test_rect_minus_holes_covers_exactly():
+    holes = [(1.0, 2.0, 1.0, 3.0), (3.0, 4.0, 1.0, 3.0), (1.5, 2.5, 4.0, 4.5)]
+    rects = rect_minus_holes((0.0, 5.0, 0.0, 5.0), holes)
+    area = sum((b - a) * (d - c) for a, b, c, d in rects)
+    assert area == pytest.approx(25.0 - 2.0 - 2.0 - 0.5)
+    pts = np.random.default_rng(0).uniform(0, 5, (2000, 2))
+    for x, y in pts:  # every point is in exactly one rectangle or in exactly one hole
+        n = sum(a < x < b and c < y < d for a, b, c, d in rects + holes)
+        assert n == 1
+    with pytest.raises(ValueError, match="not strictly inside"):
+        rect_minus_holes((0.0, 1.0, 0.0, 1.0), [(0.5, 1.5, 0.2, 0.4)])
+
+
+@pytest.mark.parametrize("name", HELD)
+def test_builds_at_grid_corners_and_holds(name):
+    """Through the Workcell API: at every grid corner the fixture sits where configured, the object hangs in
+    the grip clear of the fixture, nothing counts as a success yet."""
+    task = TASKS[name]()
+    for cfg in corner_configs(task):
+        client, _ = physics()
+        world = StandInWorld(client)
+        task.build(world, cfg, None)
+        world.step(60)
+        pos, quat = p.getBasePositionAndOrientation(task.scene.fixture, physicsClientId=client)
+        assert pos == pytest.approx((cfg["fixture"]["x"], cfg["fixture"]["y"], 0.0), abs=1e-9)
+        assert np.degrees(p.getEulerFromQuaternion(quat)[2]) == pytest.approx(cfg["fixture"]["yaw_deg"], abs=1e-6)
+        assert not p.getContactPoints(task.scene.held, task.scene.fixture, physicsClientId=client)
+        assert task.status(world) == (False, None)
+        held = np.array(p.getBasePositionAndOrientation(task.scene.held, physicsClientId=client)[0])
+        assert np.linalg.norm(held - np.asarray(world.tcp_pose()[0])) < 6 * MM  # the 3+3 mm grasp offset
+        p.disconnect(client)
+
+
+@pytest.mark.parametrize("variation", [None, "5-books", "11-books"])
+def test_book_rack_stands_still(variation, client):
+    task = BookTask()
+    cfg = task.held_out_configs()[0]
+    scene = task.spawn(client, cfg, variation)
+    assert len(scene.books) == {None: 8, "5-books": 5, "11-books": 11}[variation] and 0 in scene.books
+    start = {k: p.getBasePositionAndOrientation(b, physicsClientId=client)[0] for k, b in scene.books.items()}
+    step(client, scene, 240)
+    for k, b in scene.books.items():
+        moved = np.subtract(p.getBasePositionAndOrientation(b, physicsClientId=client)[0], start[k])
+        assert np.linalg.norm(moved) < 1 * MM and tilt(client, b) < 0.5
+    assert scene.status() == (False, None)
+
+
+@pytest.mark.parametrize("name", ["plug", "usb"])
+def test_straight_push_needs_alignment(name):
+    """Physics, not the check: aligned within the clearance a careful push inserts, 1 mm off it does not."""
+    task = TASKS[name]()
+    assert insertion_trial(task, (0.25 * MM, 0.0), **CAREFUL)["ok"]
+    m = insertion_trial(task, (0.0, 1.0 * MM), **CAREFUL)
+    assert not m["ok"] and m["depth"] < 1 * MM
+
+
+@pytest.mark.parametrize("name,variation", [("plug", None), ("plug", "ground-pin"), ("usb", None),
+                                            ("usb", "stick2")])
+def test_forced_insertion_rejected_true_one_accepted(name, variation):
+    task = TASKS[name]()
+    cfg = centred_config(task)
+    for error, accepted in (((0.0, 0.0), True), ((1.5 * MM, 0.0), False), ((0.0, 1.2 * MM), False)):
+        client, _ = physics()
+        scene = task.spawn(client, cfg, variation)
+        grip = force_in(scene, client, error)  # at full depth; off-centre ones sit inside the walls
+        assert scene.measure()["depth"] >= scene.depth  # a depth-only check would say: inserted
+        ok, why = scene.status(grip.tcp_pose()[0])
+        assert ok == accepted and (accepted or why.startswith("forced")), (error, why)
+        p.disconnect(client)
+
+
+def test_card_swipe_check():
+    assert card_trial(0.5 * MM, 0.0, **CAREFUL)["ok"]
+    missed = card_trial(2.0 * MM, 0.0, 80.0, None)  # pressed hard on the wall top and swiped along it
+    assert not missed["ok"] and not missed["entered"]
+
+
+def test_card_forced_into_wall_rejected(client):
+    task = TASKS["card"]()
+    scene = task.spawn(client, centred_config(task), None)
+    reader = p.getBasePositionAndOrientation(scene.fixture, physicsClientId=client)[0]
+    pos = np.add(reader, (2.0 * MM, 0.0, 0.025 + 39 * MM))  # bottom 15 mm deep, 2 mm into the wall
+    p.resetBasePositionAndOrientation(scene.held, pos, (0, 0, 0.7071068, 0.7071068), physicsClientId=client)
+    step(client, scene, 5)
+    assert scene.status() [0] is False and scene.status()[1].startswith("forced")
+
+
+def test_book_checks(client):
+    task = BookTask()
+    scene = task.spawn(client, task.held_out_configs()[0], None)
+    book = scene.books[0]
+    # held in the air in front of the rack: success
+    out = (RACK_FRONT - 0.12, 0.0, 0.15)
+    p.resetBasePositionAndOrientation(book, out, (0, 0, 0, 1), physicsClientId=client)
+    cid = p.createConstraint(book, -1, -1, -1, p.JOINT_FIXED, [0, 0, 0], [0, 0, 0], out, physicsClientId=client)
+    step(client, scene, 24)
+    assert scene.status(out) == (True, None)
+    assert scene.status((0.9, 0.0, 0.5))[0] is False  # nothing holds it near the TCP
+    # let go: it falls on the table
+    p.removeConstraint(cid, physicsClientId=client)
+    step(client, scene, 240)
+    assert scene.status()[1] in ("dropped", "toppled: the target book fell over")
+    # a neighbour knocked over
+    other = scene.books[1]
+    p.resetBasePositionAndOrientation(other, (RACK_FRONT - 0.1, 0.2, 0.02),
+                                      p.getQuaternionFromEuler((np.pi / 2, 0, 0)), physicsClientId=client)
+    step(client, scene, 2)
+    assert scene.status() == (False, "toppled: another book fell over")
+
+
+@pytest.mark.parametrize("name", TASKS)
+def test_configs_fixed_disjoint_serialisable(name):
+    a, b = TASKS[name](), TASKS[name]()
+    held = a.held_out_configs()
+    assert len(held) == 10 and held == b.held_out_configs()
+    assert json.loads(json.dumps(held)) == held
+    rng = np.random.default_rng(1)
+    sampled = [a.sample_config(rng) for _ in range(300)]
+    assert json.loads(json.dumps(sampled)) == sampled
+    assert sampled[:5] == [b.sample_config(r) for r in [np.random.default_rng(1)] for _ in range(5)]
+    if name == "book":
+        orders = {tuple(c["order"]) for c in held}
+        assert len(orders) == 10 and not orders & {tuple(c["order"]) for c in sampled}
+        assert all(sorted(c["order"]) == list(range(8)) for c in sampled)
+        return
+    for c in sampled:
+        f = c["fixture"]
+        assert a.grid_x[0] <= f["x"] <= a.grid_x[1] and a.grid_y[0] <= f["y"] <= a.grid_y[1]
+        assert a.yaw_deg[0] <= f["yaw_deg"] <= a.yaw_deg[1]
+        assert abs(c["grasp"]["offset_x"]) <= a.grasp_offset and abs(c["grasp"]["angle_deg"]) <= a.grasp_angle
+        assert not any(a._near(c, h) for h in held)
+    for h in held:
+        assert a.grid_x[0] <= h["fixture"]["x"] <= a.grid_x[1] and a.grid_y[0] <= h["fixture"]["y"] <= a.grid_y[1]
+
+
+@pytest.mark.parametrize("name", TASKS)
+def test_unknown_variation_names_the_allowed(name, client):
+    task = TASKS[name]()
+    cfg = task.held_out_configs()[0]
+    with pytest.raises(ValueError) as err:
+        task.spawn(client, cfg, "purple")
+    assert all(v in str(err.value) for v in task.variations) and "purple" in str(err.value)
+    with pytest.raises(ValueError):
+        task.build(StandInWorld(client), cfg, "purple")
+
+
+@pytest.mark.parametrize("name", HELD)
+def test_every_variation_builds(name):
+    task = TASKS[name]()
+    for v in (None,) + task.variations:
+        client, _ = physics()
+        world = StandInWorld(client)
+        task.build(world, task.held_out_configs()[3], v)
+        world.step(30)
+        assert task.status(world) == (False, None), v
+        p.disconnect(client)

@@ -144,6 +144,63 @@ def card_report(variation=None) -> None:
             print(f"  {force:3.0f} N forced across error {e:4.2f} mm: entered {m['entered']!s:5}  {fmt(m)}")
 
 
+def press_finger(client: int, pos, friction: float = 1.6):
+    """A fingertip pad (20 x 20 x 10 mm) on a vertical slider under a stiffly held carrier: the carrier sets x,y,
+    the slider's motor presses down with a set force (newtons), like a force-controlled fingertip."""
+    pad = p.createCollisionShape(p.GEOM_BOX, halfExtents=[0.01, 0.01, 0.005], physicsClientId=client)
+    body = p.createMultiBody(1.0, -1, -1, pos, linkMasses=[0.05], linkCollisionShapeIndices=[pad],
+                             linkVisualShapeIndices=[-1], linkPositions=[[0, 0, 0]], linkOrientations=[[0, 0, 0, 1]],
+                             linkInertialFramePositions=[[0, 0, 0]], linkInertialFrameOrientations=[[0, 0, 0, 1]],
+                             linkParentIndices=[0], linkJointTypes=[p.JOINT_PRISMATIC], linkJointAxis=[[0, 0, 1]],
+                             physicsClientId=client)
+    p.changeDynamics(body, 0, lateralFriction=friction, physicsClientId=client)
+    cid = p.createConstraint(body, -1, -1, -1, p.JOINT_FIXED, [0, 0, 0], [0, 0, 0], pos, physicsClientId=client)
+    p.changeConstraint(cid, maxForce=500, physicsClientId=client)
+    return body, cid
+
+
+def pivot_trial(press: float, drag: float, variation=None) -> dict:
+    """Press the red book's top 12 mm behind its spine with `press` N, drag it `drag` m towards the robot at
+    2 cm/s, lift the finger; tilts and how far the bottom front edge moved."""
+    from sim.tasks.book import BOOK_DEPTH, BOOK_FRONT, BookTask, HEIGHT, tilt, world_corners
+    task = BookTask()
+    client, _ = physics()
+    scene = task.spawn(client, task.held_out_configs()[0], variation)
+    book = scene.books[0]
+    top = world_corners(client, book)[:, 2].max()
+    y = p.getBasePositionAndOrientation(book, physicsClientId=client)[0][1]
+    start = np.array([BOOK_FRONT + 12 * MM, y, top + 15 * MM])
+    finger, cid = press_finger(client, start)
+    edge0 = world_corners(client, book)[[0, 2]]  # the two bottom front corners (x-, z-)
+    p.setJointMotorControl2(finger, 0, p.VELOCITY_CONTROL, targetVelocity=-0.05, force=press, physicsClientId=client)
+    step(client, scene, PHYSICS_HZ)
+    peak, n = 0.0, int(drag / 0.02 * PHYSICS_HZ)
+    for i in range(n):
+        p.changeConstraint(cid, start - [drag * (i + 1) / n, 0, 0], maxForce=500, physicsClientId=client)
+        step(client, scene)
+        peak = max(peak, tilt(client, book))
+    held_tilt = tilt(client, book)
+    pivot_moved = float(np.linalg.norm(world_corners(client, book)[[0, 2]] - edge0, axis=1).max())
+    p.setJointMotorControl2(finger, 0, p.VELOCITY_CONTROL, targetVelocity=0.2, force=50, physicsClientId=client)
+    step(client, scene, int(1.5 * PHYSICS_HZ))
+    out = {"peak": peak, "held": held_tilt, "after": tilt(client, book), "pivot_moved": pivot_moved,
+           "status": scene.status()}
+    p.disconnect(client)
+    return out
+
+
+def book_report(variation=None) -> None:
+    print("book: fingertip (friction 1.6, x book 0.63) presses the red book's top edge, drags it towards the robot,"
+          " lifts; tilts in deg")
+    for drag in (0.06, 0.09, 0.12):
+        for press in (0.1, 0.3, 1.0, 4.0, 16.0):
+            m = pivot_trial(press, drag, variation)
+            state = ("toppled" if m["after"] > 60 else "fell back" if m["after"] < 2 else "stays tilted")
+            print(f"  drag {drag * 1e3:3.0f} mm press {press:4.1f} N: peak {m['peak']:5.1f}  at release {m['held']:5.1f}"
+                  f"  1.5 s later {m['after']:5.1f} ({state})  bottom front edge moved {m['pivot_moved'] / MM:5.1f} mm"
+                  f"  status {m['status']}")
+
+
 def main(argv=None) -> None:
     from sim.tasks import TASKS
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
@@ -154,8 +211,7 @@ def main(argv=None) -> None:
     if args.task == "card":
         card_report(args.variation)
     elif args.task == "book":
-        from sim.tasks.pivot import pivot_report
-        pivot_report(args.variation)
+        book_report(args.variation)
     else:
         insertion_report(task, args.variation)
 

@@ -1,13 +1,12 @@
 """Store throughput: write frames/s, random-read samples/s (4 cameras + skin) and bytes per episode.
 
-    python bench/bench_store.py [--episodes 4] [--steps 200]
+    python -m bench.bench_store [--episodes 4] [--steps 200]
 
 Images are synthetic but TinyRenderer-like (smooth shading, flat-coloured boxes, no noise): pure
 noise would not compress and a constant image would compress absurdly well. Re-run on a real
 recording with `python record.py --summary` for its true bytes per episode.
 """
 import shutil
-import sys
 import tempfile
 import time
 from pathlib import Path
@@ -16,10 +15,9 @@ import numpy as np
 import typer
 from zarr.codecs import BloscCodec
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-import data.store as store_mod  # noqa: E402
-import schema  # noqa: E402
-from data.store import EpisodeStore  # noqa: E402
+import data.store as store_mod
+import schema
+from data.store import EpisodeStore
 
 
 def scene_frames(rng, n):

@@ -1,0 +1,96 @@
+"""The ONE camera layout: three static third-person views and the wrist view, 128x128 RGB.
+
+All four are rendered with PyBullet's TinyRenderer (CPU, no shadows, no segmentation mask),
+the fastest renderer on a machine without a GPU. Static cameras look at the task area
+(x 0.30..0.60, y -0.25..0.25 on the table) from the front, the left and over the robot's right
+shoulder; the wrist camera sits on the gripper body and looks along the fingers.
+
+    python -m sim.cameras --out docs/views.png    # the README picture of the four views
+"""
+from __future__ import annotations
+
+import argparse
+
+import numpy as np
+import pybullet as p
+
+from schema import CAMERAS, IMAGE_SIZE, STATIC_CAMERAS, WRIST_CAMERA
+
+FOV_DEG = 50.0  # vertical field of view of every camera
+NEAR, FAR = 0.01, 3.0  # m, clip planes
+LIGHT_DIRECTION = (0.4, -0.5, 1.0)  # world frame, towards the light
+
+# Static cameras in the world frame: eye, look-at point, up (m).
+STATIC_LAYOUT = {
+    "cam1": ((1.05, 0.00, 0.42), (0.45, 0.0, 0.05), (0, 0, 1)),  # front, facing the robot
+    "cam2": ((0.50, 0.62, 0.32), (0.45, 0.0, 0.05), (0, 0, 1)),  # the robot's left side
+    "cam3": ((0.05, -0.55, 0.50), (0.45, 0.0, 0.05), (0, 0, 1)),  # over the right shoulder
+}
+# The wrist camera in the TCP frame (z along the fingers): behind and above the fingertips,
+# looking down along the fingers so that both tips and what they hold stay in view.
+WRIST_LAYOUT = ((0.075, 0.0, -0.105), (0.0, 0.0, 0.03), (1.0, 0.0, 0.0))
+assert tuple(STATIC_LAYOUT) == STATIC_CAMERAS
+
+PROJECTION = p.computeProjectionMatrixFOV(FOV_DEG, 1.0, NEAR, FAR)
+
+
+def _in_world(tcp_pos, tcp_rot: np.ndarray, point) -> np.ndarray:
+    return np.asarray(tcp_pos) + tcp_rot @ np.asarray(point, float)
+
+
+def view_matrix(name: str, tcp_pos=None, tcp_rot: np.ndarray | None = None) -> tuple[float, ...]:
+    """PyBullet view matrix of one camera; the wrist camera needs the TCP pose (pos, 3x3 rotation)."""
+    if name in STATIC_LAYOUT:
+        eye, target, up = STATIC_LAYOUT[name]
+    elif name == WRIST_CAMERA:
+        if tcp_pos is None or tcp_rot is None:
+            raise ValueError("the wrist camera needs the TCP pose (tcp_pos, tcp_rot)")
+        eye_t, target_t, up_t = WRIST_LAYOUT
+        eye, target = _in_world(tcp_pos, tcp_rot, eye_t), _in_world(tcp_pos, tcp_rot, target_t)
+        up = tcp_rot @ np.asarray(up_t)
+    else:
+        raise ValueError(f"unknown camera {name!r}; allowed: {', '.join(CAMERAS)}")
+    return p.computeViewMatrix(list(eye), list(target), list(up))
+
+
+def render(client: int, name: str, tcp_pos=None, tcp_rot: np.ndarray | None = None) -> np.ndarray:
+    """One (128, 128, 3) uint8 RGB frame."""
+    _, _, rgba, _, _ = p.getCameraImage(IMAGE_SIZE, IMAGE_SIZE, view_matrix(name, tcp_pos, tcp_rot), PROJECTION,
+                                        lightDirection=LIGHT_DIRECTION, shadow=0, renderer=p.ER_TINY_RENDERER,
+                                        flags=p.ER_NO_SEGMENTATION_MASK, physicsClientId=client)
+    return np.asarray(rgba, dtype=np.uint8).reshape(IMAGE_SIZE, IMAGE_SIZE, 4)[:, :, :3].copy()
+
+
+def views_picture(images: dict[str, np.ndarray], scale: int = 2) -> np.ndarray:
+    """The four views side by side, labelled, as one RGB image."""
+    import cv2
+
+    tiles = []
+    for name in CAMERAS:
+        tile = cv2.resize(images[name], None, fx=scale, fy=scale, interpolation=cv2.INTER_NEAREST)
+        cv2.putText(tile, name, (6, 20), cv2.FONT_HERSHEY_SIMPLEX, 0.6, (255, 255, 0), 1, cv2.LINE_AA)
+        tiles.append(tile)
+    return np.concatenate(tiles, axis=1)
+
+
+def main() -> None:
+    import cv2
+
+    from sim.world import TASK_CENTRE, Workcell
+
+    ap = argparse.ArgumentParser(description="Save a picture of the four camera views.")
+    ap.add_argument("--out", default="docs/views.png")
+    args = ap.parse_args()
+    world = Workcell(sensors=("skin",))
+    cx, cy = TASK_CENTRE
+    world.add_box((0.05, 0.04, 0.02), (cx + 0.05, cy - 0.08, 0.02), colour=(0.2, 0.45, 0.8, 1))  # a fixture
+    peg = world.add_box((0.008, 0.008, 0.025), (cx, cy, 0.3), mass=0.05, colour=(0.85, 0.3, 0.2, 1))
+    world.reset_robot((cx, cy, 0.12), (1, 0, 0, 0), opening=0.04)
+    world.grasp(peg, (0, 0, 0.01), (0, 0, 0, 1), force=10.0)
+    picture = views_picture({name: world.render(name) for name in CAMERAS})
+    cv2.imwrite(args.out, cv2.cvtColor(picture, cv2.COLOR_RGB2BGR))
+    print(f"wrote {args.out} {picture.shape}")
+
+
+if __name__ == "__main__":
+    main()

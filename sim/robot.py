@@ -73,9 +73,9 @@ ARM_JOINTS = tuple(f"joint{i}" for i in range(1, 8))
 FINGER_JOINTS = ("left_finger_joint", "right_finger_joint")
 TCP_LINK, LEFT_TIP_LINK, RIGHT_TIP_LINK, FLANGE_LINK = "tcp", "left_tip", "right_tip", "link7"
 
-# Tip frames in the TCP frame, as rotation matrices whose columns are the tip axes (see above).
-LEFT_TIP_AXES = np.array([[-1.0, 0, 0], [0, 0, -1], [0, -1, 0]])
-RIGHT_TIP_AXES = np.array([[1.0, 0, 0], [0, 0, -1], [0, 1, 0]])
+# Tip frames in the TCP frame: rotation matrices whose columns are the tip's x, y, z axes (see above).
+LEFT_TIP_AXES = np.array([[-1.0, 0, 0], [0, 0, -1], [0, -1, 0]]).T
+RIGHT_TIP_AXES = np.array([[1.0, 0, 0], [0, 0, -1], [0, 1, 0]]).T
 
 
 def rpy_from_matrix(r: np.ndarray) -> tuple[float, float, float]:

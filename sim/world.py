@@ -123,10 +123,10 @@ def contact_rows(points, origin, rot_world_to_pad: np.ndarray) -> np.ndarray:
     if not points:
         return np.zeros((0, 5))
     pos = np.array([c[5] for c in points]) - origin
-    # PyBullet's lateral friction directions are those of the impulse applied to body B; the pad
-    # (body A) receives the opposite (checked by the hanging-weight test).
-    shear = -(np.array([c[10] for c in points])[:, None] * np.array([c[11] for c in points])
-              + np.array([c[12] for c in points])[:, None] * np.array([c[13] for c in points]))
+    # lateralFriction * lateralFrictionDir is the friction force on body A, the pad (the
+    # hanging-weight test checks it: both tips together carry -m g).
+    shear = (np.array([c[10] for c in points])[:, None] * np.array([c[11] for c in points])
+             + np.array([c[12] for c in points])[:, None] * np.array([c[13] for c in points]))
     local = pos @ rot_world_to_pad.T * 1000.0
     shear_pad = shear @ rot_world_to_pad.T
     normal = np.array([c[9] for c in points])

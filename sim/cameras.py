@@ -10,6 +10,7 @@ shoulder; the wrist camera sits on the gripper body and looks along the fingers.
 from __future__ import annotations
 
 import argparse
+import os
 
 import numpy as np
 import pybullet as p
@@ -87,6 +88,7 @@ def main() -> None:
     peg = world.add_box((0.008, 0.008, 0.025), (cx, cy, 0.3), mass=0.05, colour=(0.85, 0.3, 0.2, 1))
     world.reset_robot((cx, cy, 0.12), (1, 0, 0, 0), opening=0.04)
     world.grasp(peg, (0, 0, 0.01), (0, 0, 0, 1), force=10.0)
+    os.makedirs(os.path.dirname(args.out) or ".", exist_ok=True)
     picture = views_picture({name: world.render(name) for name in CAMERAS})
     cv2.imwrite(args.out, cv2.cvtColor(picture, cv2.COLOR_RGB2BGR))
     print(f"wrote {args.out} {picture.shape}")

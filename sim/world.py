@@ -108,9 +108,15 @@ def _toward(current: np.ndarray, goal: np.ndarray, max_step: float) -> np.ndarra
 
 
 def _limit_lead(target: np.ndarray, actual: np.ndarray, max_lead: float) -> np.ndarray:
+    """target, moved toward actual until it is at most max_lead away."""
     d = target - actual
     n = float(np.linalg.norm(d))
     return target if n <= max_lead else actual + d * (max_lead / n)
+
+
+def _fade(lead_fraction: float) -> float:
+    """Velocity feedforward gain: 1 while the target leads by under half the cap, 0 at the cap."""
+    return min(1.0, max(0.0, 2.0 - 2.0 * lead_fraction))
 
 
 def contact_rows(points, origin, rot_world_to_pad: np.ndarray) -> np.ndarray:
@@ -270,6 +276,7 @@ class Workcell:
         pos, quat = self.tcp_pose()
         self._target_pos, self._target_rot = pos, quat_to_matrix(quat)
         self._goal_pos, self._goal_rot = pos.copy(), self._target_rot.copy()
+        self._speed_pos, self._speed_rot = SPEED_POS, SPEED_ROT
         self._command_fingers(opening / 2)
 
     def grasp(self, body_id: int, obj_pos_in_tcp, obj_quat_in_tcp, force: float = GRIP_FORCE) -> None:
@@ -312,13 +319,17 @@ class Workcell:
         """One 10 Hz control step of the schema action (dx, dy, dz m; rx, ry, rz rad; gripper 0..1).
 
         The deltas are in the world frame and are added to the controller's current target; the
-        target then moves toward that goal, speed- and lead-capped, over the step's 24 physics steps.
+        target then moves toward that goal evenly over the step's 24 physics steps, speed- and
+        lead-capped (what the caps cut off is dropped, not carried into the next step).
         """
         a = np.asarray(action, dtype=float).reshape(-1)
         if a.shape != (ACTION_DIM,) or not np.all(np.isfinite(a)):
             raise ValueError(f"action must be {ACTION_DIM} finite numbers (dx, dy, dz, rx, ry, rz, gripper), got {action!r}")
         self._goal_pos = self._target_pos + a[:3]
         self._goal_rot = rotvec_to_matrix(a[3:6]) @ self._target_rot
+        # Spread the move evenly over the control step, as a teleoperator's stream would be.
+        self._speed_pos = min(SPEED_POS, float(np.linalg.norm(a[:3])) * CONTROL_HZ)
+        self._speed_rot = min(SPEED_ROT, float(np.linalg.norm(a[3:6])) * CONTROL_HZ)
         self._command_fingers((1.0 - float(np.clip(a[6], 0.0, 1.0))) * robot.FINGER_TRAVEL)
 
         frames = {cam: [] for cam in CAMERAS} if self.camera_window else {}
@@ -384,19 +395,18 @@ class Workcell:
                            physicsClientId=c)
         x, rot, v, w = np.array(s[4]), quat_to_matrix(s[5]), np.array(s[6]), np.array(s[7])
 
-        # The target walks toward the goal at the capped speed; where it would lead the actual pose
-        # by more than the lead cap it is pulled back, and then it is not moving (no velocity
-        # feedforward), so the damping still damps.
+        # The target walks toward the goal at the capped speed but never leads the actual pose by
+        # more than the lead cap. Its velocity feedforward fades out as the lead grows: blocked by a
+        # contact, the arm then presses with the stiffness x lead alone (<= ~12 N), not also with a
+        # damping force that would push on toward a target still "moving".
         prev_pos, prev_rot = self._target_pos, self._target_rot
-        pos = _toward(prev_pos, self._goal_pos, SPEED_POS * DT_SUB)
+        pos = _toward(prev_pos, self._goal_pos, self._speed_pos * DT_SUB)
         v_target = (pos - prev_pos) / DT_SUB
-        if np.linalg.norm(pos - x) > LEAD_POS:
-            pos, v_target = _limit_lead(pos, x, LEAD_POS), np.zeros(3)
-        turn = _toward(np.zeros(3), matrix_to_rotvec(self._goal_rot @ prev_rot.T), SPEED_ROT * DT_SUB)
-        w_target = turn / DT_SUB
-        lead = matrix_to_rotvec(rotvec_to_matrix(turn) @ prev_rot @ rot.T)
-        if np.linalg.norm(lead) > LEAD_ROT:
-            lead, w_target = _limit_lead(lead, np.zeros(3), LEAD_ROT), np.zeros(3)
+        pos = _limit_lead(pos, x, LEAD_POS)
+        v_target *= _fade(float(np.linalg.norm(pos - x)) / LEAD_POS)
+        turn = _toward(np.zeros(3), matrix_to_rotvec(self._goal_rot @ prev_rot.T), self._speed_rot * DT_SUB)
+        lead = _limit_lead(matrix_to_rotvec(rotvec_to_matrix(turn) @ prev_rot @ rot.T), np.zeros(3), LEAD_ROT)
+        w_target = turn / DT_SUB * _fade(float(np.linalg.norm(lead)) / LEAD_ROT)
         self._target_pos, self._target_rot = pos, rotvec_to_matrix(lead) @ rot
 
         zeros = [0.0] * len(q)

@@ -60,12 +60,17 @@ DT = 1.0 / PHYSICS_HZ  # s, one physics step: contacts, callbacks
 DT_SUB = DT / SUBSTEPS  # s, one engine step: the controller updates its torques every engine step
 STIFFNESS = np.array([STIFFNESS_POS] * 3 + [STIFFNESS_ROT] * 3)
 DAMPING = np.array([DAMPING_POS] * 3 + [DAMPING_ROT] * 3)
+EFFORTS = np.array(robot.JOINT_EFFORTS)  # N m, torque limits of the arm joints
 
 
 # --- rotations (small pure helpers; quaternions are xyzw like PyBullet's) -----------------------
+def _norm(v: np.ndarray) -> float:
+    return math.sqrt(float(v @ v))  # np.linalg.norm costs ~3x more; this runs ~10 times a substep
+
+
 def rotvec_to_matrix(rv) -> np.ndarray:
     rv = np.asarray(rv, float)
-    angle = float(np.linalg.norm(rv))
+    angle = _norm(rv)
     if angle < 1e-12:
         return np.eye(3)
     k = rv / angle
@@ -103,14 +108,14 @@ def quat_to_matrix(q) -> np.ndarray:
 
 def _toward(current: np.ndarray, goal: np.ndarray, max_step: float) -> np.ndarray:
     d = goal - current
-    n = float(np.linalg.norm(d))
+    n = _norm(d)
     return goal.copy() if n <= max_step else current + d * (max_step / n)
 
 
 def _limit_lead(target: np.ndarray, actual: np.ndarray, max_lead: float) -> np.ndarray:
     """target, moved toward actual until it is at most max_lead away."""
     d = target - actual
-    n = float(np.linalg.norm(d))
+    n = _norm(d)
     return target if n <= max_lead else actual + d * (max_lead / n)
 
 
@@ -374,6 +379,9 @@ class Workcell:
                                     maxVelocity=FINGER_SPEED, physicsClientId=self.client)
 
     def _physics_step(self) -> None:
+        tic = time.perf_counter()
+        self._update_arm_model()
+        self.timers["control"] += time.perf_counter() - tic
         for _ in range(SUBSTEPS):
             tic = time.perf_counter()
             self._apply_arm_torques()
@@ -385,30 +393,14 @@ class Workcell:
         for fn in self._callbacks:
             fn(self)
 
-    def _apply_arm_torques(self) -> None:
-        """Advance the target (speed and lead caps) and apply the impedance torques for one engine step."""
-        c, body, arm = self.client, self.body, self.robot["arm"]
+    def _update_arm_model(self) -> None:
+        """Once per physics step: Jacobian, task-space inertia, and the slow torques (gravity,
+        Coriolis, posture). The configuration barely moves within one 1/240 s step; the fast
+        impedance terms are recomputed every substep in _apply_arm_torques."""
+        c, body = self.client, self.body
         states = p.getJointStates(body, self.robot["movable"], physicsClientId=c)
         q = [s[0] for s in states]
         qd = [s[1] for s in states]
-        s = p.getLinkState(body, self.robot["tcp"], computeLinkVelocity=True, computeForwardKinematics=True,
-                           physicsClientId=c)
-        x, rot, v, w = np.array(s[4]), quat_to_matrix(s[5]), np.array(s[6]), np.array(s[7])
-
-        # The target walks toward the goal at the capped speed but never leads the actual pose by
-        # more than the lead cap. Its velocity feedforward fades out as the lead grows: blocked by a
-        # contact, the arm then presses with the stiffness x lead alone (<= ~12 N), not also with a
-        # damping force that would push on toward a target still "moving".
-        prev_pos, prev_rot = self._target_pos, self._target_rot
-        pos = _toward(prev_pos, self._goal_pos, self._speed_pos * DT_SUB)
-        v_target = (pos - prev_pos) / DT_SUB
-        pos = _limit_lead(pos, x, LEAD_POS)
-        v_target *= _fade(float(np.linalg.norm(pos - x)) / LEAD_POS)
-        turn = _toward(np.zeros(3), matrix_to_rotvec(self._goal_rot @ prev_rot.T), self._speed_rot * DT_SUB)
-        lead = _limit_lead(matrix_to_rotvec(rotvec_to_matrix(turn) @ prev_rot @ rot.T), np.zeros(3), LEAD_ROT)
-        w_target = turn / DT_SUB * _fade(float(np.linalg.norm(lead)) / LEAD_ROT)
-        self._target_pos, self._target_rot = pos, rotvec_to_matrix(lead) @ rot
-
         zeros = [0.0] * len(q)
         lin, ang = p.calculateJacobian(body, self.robot["tcp"], [0, 0, 0], q, zeros, zeros, physicsClientId=c)
         jac = np.vstack([np.array(lin)[:, :7], np.array(ang)[:, :7]])
@@ -419,13 +411,36 @@ class Workcell:
         # explicit-unstable on the wrist or leaves whole-arm modes ringing.
         mass_inv = np.linalg.inv(mass)
         task_inertia = np.linalg.inv(jac @ mass_inv @ jac.T + 1e-6 * np.eye(6))
+        # Dynamically consistent null space: a pull toward the rest posture that moves no TCP.
+        null = np.eye(7) - jac.T @ (mass_inv @ jac.T @ task_inertia).T
+        posture = mass @ (NULL_STIFFNESS * (self._rest - np.array(q[:7])) - NULL_DAMPING * np.array(qd[:7]))
+        self._arm_model = jac, task_inertia, null @ posture + bias
+
+    def _apply_arm_torques(self) -> None:
+        """Advance the target (speed and lead caps) and apply the impedance torques for one engine step."""
+        s = p.getLinkState(self.body, self.robot["tcp"], computeLinkVelocity=True, computeForwardKinematics=True,
+                           physicsClientId=self.client)
+        x, rot, v, w = np.array(s[4]), quat_to_matrix(s[5]), np.array(s[6]), np.array(s[7])
+
+        # The target walks toward the goal at the capped speed but never leads the actual pose by
+        # more than the lead cap. Its velocity feedforward fades out as the lead grows: blocked by a
+        # contact, the arm then presses with the stiffness x lead alone (<= ~12 N), not also with a
+        # damping force that would push on toward a target still "moving".
+        prev_pos, prev_rot = self._target_pos, self._target_rot
+        pos = _toward(prev_pos, self._goal_pos, self._speed_pos * DT_SUB)
+        v_target = (pos - prev_pos) / DT_SUB
+        pos = _limit_lead(pos, x, LEAD_POS)
+        v_target *= _fade(_norm(pos - x) / LEAD_POS)
+        turn = _toward(np.zeros(3), matrix_to_rotvec(self._goal_rot @ prev_rot.T), self._speed_rot * DT_SUB)
+        turned = rotvec_to_matrix(turn) @ prev_rot if turn.any() else prev_rot
+        lead = _limit_lead(matrix_to_rotvec(turned @ rot.T), np.zeros(3), LEAD_ROT)
+        w_target = turn / DT_SUB * _fade(_norm(lead) / LEAD_ROT)
+        self._target_pos, self._target_rot = pos, rotvec_to_matrix(lead) @ rot
+
+        jac, task_inertia, slow_torques = self._arm_model
         error = np.concatenate([pos - x, lead])
         rate_error = np.concatenate([v_target - v, w_target - w])
         wrench = STIFFNESS * error + task_inertia @ (DAMPING * rate_error)
-        # Dynamically consistent null space: a pull toward the rest posture that moves no TCP.
-        q7, qd7 = np.array(q[:7]), np.array(qd[:7])
-        null = np.eye(7) - jac.T @ (mass_inv @ jac.T @ task_inertia).T
-        posture = mass @ (NULL_STIFFNESS * (self._rest - q7) - NULL_DAMPING * qd7)
-        tau = jac.T @ wrench + null @ posture + bias
-        tau = np.clip(tau, -np.array(robot.JOINT_EFFORTS), robot.JOINT_EFFORTS)
-        p.setJointMotorControlArray(body, arm, p.TORQUE_CONTROL, forces=tau.tolist(), physicsClientId=c)
+        tau = np.clip(jac.T @ wrench + slow_torques, -EFFORTS, EFFORTS)
+        p.setJointMotorControlArray(self.body, self.robot["arm"], p.TORQUE_CONTROL, forces=tau.tolist(),
+                                    physicsClientId=self.client)

@@ -36,7 +36,11 @@ DIGIT_SHAPE = IMAGE_SHAPE  # what is stored and seen by policies
 SENSORS = ("skin", "digit")  # tactile hardware choices at record time
 
 # --- proprioception and action -------------------------------------------------------
-PROPRIO_FIELDS = ("x", "y", "z", "qx", "qy", "qz", "qw", "gripper")  # m, unit quat (w >= 0), 0 open..1 closed
+# TCP position (m), orientation as the rotation vector (rad) of R_ref^T R from the fingers-down
+# reference below (a quaternion would flip sign there: every fingers-down pose has w ~ 0), and
+# the gripper (0 open .. 1 closed).
+PROPRIO_FIELDS = ("x", "y", "z", "rx", "ry", "rz", "gripper")
+PROPRIO_REFERENCE_QUAT = (1.0, 0.0, 0.0, 0.0)  # xyzw: TCP z pointing down, world-aligned
 PROPRIO_DIM = len(PROPRIO_FIELDS)
 ACTION_FIELDS = ("dx", "dy", "dz", "rx", "ry", "rz", "gripper")  # m, rotation vector (rad), 0 open..1 closed
 ACTION_DIM = len(ACTION_FIELDS)

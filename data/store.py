@@ -6,7 +6,7 @@ Layout (replay-buffer convention: time on axis 0, all episodes concatenated)::
       zarr.json                 attrs: schema_version, task, sensors, rates, cameras, keys, num_episodes, ...
       data/
         action    (T, 7)                float32   one row per 10 Hz control step
-        proprio   (T, 8)                float32
+        proprio   (T, 7)                float32
         cam1..3   (T, Wc, 128, 128, 3)  uint8     Wc = camera_hz / 10 frames per control step
         wrist     (T, Wc, 128, 128, 3)  uint8
         skin      (T, 10, 15)           float32   100 Hz readings, 10 per control step (uT)

@@ -22,7 +22,7 @@ from dataclasses import dataclass, field
 import numpy as np
 import pybullet as p
 
-from schema import ACTION_DIM, CAMERAS, CONTROL_HZ, PHYSICS_HZ, SENSORS, SKIN_HZ, window
+from schema import ACTION_DIM, CAMERAS, CONTROL_HZ, PHYSICS_HZ, PROPRIO_REFERENCE_QUAT, SENSORS, SKIN_HZ, window
 from sim import cameras, robot
 
 # --- every tunable, with units ----------------------------------------------------------------
@@ -235,10 +235,11 @@ class Workcell:
         return sum(p.getJointState(self.body, j, physicsClientId=self.client)[0] for j in self.robot["fingers"])
 
     def proprio(self) -> np.ndarray:
-        """schema.PROPRIO_FIELDS: x, y, z, qx, qy, qz, qw (w >= 0), gripper (0 open .. 1 closed)."""
+        """schema.PROPRIO_FIELDS: x, y, z, rotation vector from the fingers-down reference, gripper."""
         pos, quat = self.tcp_pose()
+        rotvec = matrix_to_rotvec(quat_to_matrix(PROPRIO_REFERENCE_QUAT).T @ quat_to_matrix(quat))
         closed = 1.0 - self.opening() / (2 * robot.FINGER_TRAVEL)
-        return np.concatenate([pos, quat, [min(1.0, max(0.0, closed))]]).astype(np.float32)
+        return np.concatenate([pos, rotvec, [min(1.0, max(0.0, closed))]]).astype(np.float32)
 
     def link_pose(self, link: int) -> tuple[np.ndarray, np.ndarray]:
         s = p.getLinkState(self.body, link, computeForwardKinematics=True, physicsClientId=self.client)

@@ -112,7 +112,7 @@ def test_validation_errors(tmp_path, damage, message):
         elif damage == "short":
             root["data/action"].resize((10, 7))
         elif damage in ("dtype", "shape"):
-            key, shape, dtype = ("proprio", (24, 8), "float64") if damage == "dtype" else ("skin", (24, 10, 14), "float32")
+            key, shape, dtype = ("proprio", (24, schema.PROPRIO_DIM), "float64") if damage == "dtype" else ("skin", (24, 10, 14), "float32")
             del root[f"data/{key}"]
             root["data"].create_array(name=key, shape=shape, dtype=dtype)
     with pytest.raises(StoreError, match=message):

@@ -11,7 +11,7 @@ import time
 
 import numpy as np
 
-from schema import CAMERAS, SENSORS
+from schema import SENSORS
 from sim.tasks.base import Task
 from sim.world import Workcell
 
@@ -37,14 +37,11 @@ class Env:
         bad = [s for s in self.sensors if s not in SENSORS]
         if bad:
             raise ValueError(f"unknown sensor {bad[0]!r}; allowed: {', '.join(SENSORS)}")
-        if "digit" in self.sensors:
-            raise NotImplementedError("DIGIT images are not wired into the env yet; "
-                                      "Workcell(sensors=('digit',)).gel_poses() is the hook for sim/digit.py")
         if variation is not None and variation not in self.task.variations:
             allowed = ", ".join(self.task.variations) or "none"
             raise ValueError(f"unknown variation {variation!r} for task {self.task.name!r}; allowed: {allowed}")
-        if camera_hz <= 0:
-            raise ValueError(f"camera_hz must be a positive multiple of 10, got {camera_hz}")
+        if camera_hz < 0 or camera_hz % 10:
+            raise ValueError(f"camera_hz must be 0 (no images) or a multiple of 10, got {camera_hz}")
         self.variation = variation
         self.skin_instance = skin_instance
         self.world = Workcell(sensors=self.sensors, camera_hz=camera_hz, seed=seed)
@@ -63,6 +60,8 @@ class Env:
         self.world.reset_scene()
         self.task.build(self.world, config, self.variation)
         self.world.add_step_callback(self.task.on_physics_step)
+        if "digit" in self.sensors:
+            self.world.digit.reset(episode_seed)
         if "skin" in self.sensors:
             from sim.skin import SkinModel  # lazy: only skin runs need the magnetics model
 
@@ -84,7 +83,7 @@ class Env:
         self.world.close()
 
     def _observe(self, samples) -> dict[str, np.ndarray]:
-        obs = {cam: samples.images[cam] for cam in CAMERAS}
+        obs = dict(samples.images)  # cameras, and DIGIT gels when fitted
         obs["proprio"] = self.world.proprio()
         if "skin" in self.sensors:
             obs["skin"] = self._read_skin(samples)

@@ -22,7 +22,7 @@ from dataclasses import dataclass, field
 import numpy as np
 import pybullet as p
 
-from schema import ACTION_DIM, CAMERAS, CONTROL_HZ, PHYSICS_HZ, PROPRIO_REFERENCE_QUAT, SENSORS, SKIN_HZ, window
+from schema import ACTION_DIM, CAMERAS, CONTROL_HZ, DIGITS, PHYSICS_HZ, PROPRIO_REFERENCE_QUAT, SENSORS, SKIN_HZ, window
 from sim import cameras, robot
 
 # --- every tunable, with units ----------------------------------------------------------------
@@ -171,6 +171,12 @@ class Workcell:
         self.sensors = sensors
         self.camera_hz = int(camera_hz)
         self.camera_window = window(self.camera_hz) if self.camera_hz else 0
+        # DIGIT frames are taken with the camera frames, so they share the camera window.
+        self.image_streams = CAMERAS + (DIGITS if "digit" in sensors else ())
+        if "digit" in sensors:
+            from sim.digit import DigitModel  # lazy: only DIGIT runs need it
+
+            self.digit = DigitModel(seed=seed)
         self.seed = seed
         self.client = p.connect(p.DIRECT)
         self.timers = {"physics": 0.0, "control": 0.0, "render": 0.0, "contacts": 0.0}  # wall s
@@ -261,9 +267,13 @@ class Workcell:
         points = p.getContactPoints(bodyA=self.body, linkIndexA=self.pad_link, physicsClientId=self.client)
         return contact_rows(points, origin, rot)
 
-    def render(self, cam: str) -> np.ndarray:
+    def render(self, stream: str) -> np.ndarray:
+        """One (128, 128, 3) frame of a camera or, with DIGIT tips, of a gel."""
+        if stream in DIGITS:
+            pos, quat = self.gel_poses()[stream]
+            return self.digit.read(self.client, pos, quat, ignore=(self.body,))
         pos, quat = self.tcp_pose()
-        return cameras.render(self.client, cam, pos, quat_to_matrix(quat))
+        return cameras.render(self.client, stream, pos, quat_to_matrix(quat))
 
     # --- commands -------------------------------------------------------------------------------
     def reset_robot(self, tcp_pos, tcp_quat, opening: float) -> None:
@@ -338,7 +348,7 @@ class Workcell:
         self._speed_rot = min(SPEED_ROT, float(np.linalg.norm(a[3:6])) * CONTROL_HZ)
         self._command_fingers((1.0 - float(np.clip(a[6], 0.0, 1.0))) * robot.FINGER_TRAVEL)
 
-        frames = {cam: [] for cam in CAMERAS} if self.camera_window else {}
+        frames = {name: [] for name in self.image_streams} if self.camera_window else {}
         frame_steps = {(k + 1) * STEPS_PER_CONTROL // self.camera_window for k in range(self.camera_window)}
         per_interval = [[] for _ in range(SKIN_WINDOW)]
         pad_rot = np.zeros((SKIN_WINDOW, 3, 3))
@@ -367,7 +377,8 @@ class Workcell:
 
     def snapshot(self) -> StepSamples:
         """The current state as if a control step had just ended without motion (for reset obs)."""
-        images = {cam: np.stack([self.render(cam)] * self.camera_window) for cam in CAMERAS} if self.camera_window else {}
+        images = ({name: np.stack([self.render(name)] * self.camera_window) for name in self.image_streams}
+                  if self.camera_window else {})
         rows = self.pad_contacts()
         rot = self.pad_pose()[1]
         return StepSamples(images, [rows.copy() for _ in range(SKIN_WINDOW)], np.stack([rot] * SKIN_WINDOW),

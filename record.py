@@ -1,5 +1,6 @@
 """record.py: demonstrations from the scripted expert, written to a zarr episode store.
 
+\b
     python record.py --task card                      # the paper's 90 card demos -> demos/card.zarr
     python record.py --task plug --quick --workers 2  # the small set the quick reproduction trains on
     python record.py --task plug --resume             # carry on after a Ctrl-C or a kill
@@ -27,7 +28,7 @@ QUICK_EPISODES = 30  # --quick: demos per task for the CPU reproduction
 QUICK_CAMERA_HZ = 10  # --quick: one frame per control step (the policy sees only the latest)
 MAX_ATTEMPTS_FACTOR = 3  # give up when the expert needs more than 3 attempts per kept demo
 
-app = typer.Typer(add_completion=False, help=__doc__, rich_markup_mode=None)
+app = typer.Typer(add_completion=False, rich_markup_mode=None)
 
 
 def attempt_seed(seed: int, task: str, attempt: int) -> int:
@@ -94,7 +95,7 @@ def print_summary(path: Path) -> None:
         print(f"{name:<{width}}  {value}")
 
 
-@app.command()
+@app.command(help=__doc__)
 def main(
     task: str = typer.Option(None, help=f"one of {', '.join(schema.TASKS)}"),
     episodes: int = typer.Option(None, help="demos to keep (default: the paper's count, or 30 with --quick)"),
@@ -155,6 +156,9 @@ def main(
                                     attrs={"recording": {**recording, "attempts": 0}})
         next_attempt = 0
 
+    if len(store) >= n_target:
+        print(f"{out} already holds {len(store)} demos (asked for {n_target}); nothing to record")
+        return
     kept_before, tic = len(store), time.time()
     failures: dict[str, int] = {}
     attempts_limit = next_attempt + MAX_ATTEMPTS_FACTOR * (n_target - kept_before) + 10

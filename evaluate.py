@@ -1,0 +1,399 @@
+"""evaluate.py: roll trained policies out on held-out configurations and tabulate them as the paper does.
+
+\b
+    python evaluate.py run --ckpt runs/plug_cam-wrist-skin_quick_s0          # 10 held-out configs
+    python evaluate.py run --ckpt RUN --configs random --config-seed 7 --episodes 20
+    python evaluate.py table runs/*                                          # Table I (+ Table II)
+    python evaluate.py compare-sensors --task plug runs/*                    # AnySkin vs DIGIT
+    python evaluate.py reproduce --quick                                     # record -> train -> evaluate -> table
+
+A run's results land in RUN/eval/<name>.json: one row per episode (config id, success, failure,
+steps, wall time) and the aggregate (successes out of the episodes run, seeds, skin instance).
+"""
+from __future__ import annotations
+
+import json
+import multiprocessing as mp
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import typer
+from tqdm import tqdm
+
+import schema
+
+app = typer.Typer(add_completion=False, help=__doc__, rich_markup_mode=None, no_args_is_help=True)
+
+EVAL_CAMERA_HZ = 10  # the policy sees only each step's latest frame, which is the same at any camera rate
+RANDOM_CONFIG_SEED_BASE = 10**6  # --configs random draws from seeds far above any recording attempt's
+NEW_SKIN_TASKS = {"book": 1}  # the paper evaluated book retrieval with a new skin after the first tore
+TACTILE_ROWS = ("none", "skin", "digit")
+TABLE_MODALITIES = (("cam",), ("cam", "proprio"), ("cam", "wrist"), ("cam", "wrist", "proprio"))
+PAPER_TABLE_I = {  # the paper's Table I, successes out of 10 (mean, std over 3 seeds): plug, usb, card, book
+    ("none", "cam"): ((0.0, 0.0), (0.7, 0.6), (3.3, 1.6), (2.0, 1.0)),
+    ("none", "cam,proprio"): ((0.0, 0.0), (0.0, 0.0), (3.0, 1.0), (0.6, 0.5)),
+    ("none", "cam,wrist"): ((3.6, 0.5), (2.3, 2.0), (1.3, 0.5), (3.3, 1.1)),
+    ("none", "cam,wrist,proprio"): ((1.0, 1.0), (2.0, 1.0), (3.0, 1.7), (2.3, 1.5)),
+    ("skin", "cam"): ((2.3, 1.1), (2.0, 1.0), (7.0, 1.7), (3.6, 2.5)),
+    ("skin", "cam,proprio"): ((1.3, 0.5), (1.0, 1.0), (2.6, 1.5), (2.6, 0.5)),
+    ("skin", "cam,wrist"): ((6.6, 1.5), (5.6, 1.5), (1.0, 1.0), (5.3, 2.0)),
+    ("skin", "cam,wrist,proprio"): ((3.6, 1.5), (2.0, 1.0), (3.0, 1.7), (4.6, 2.0)),
+    ("digit", "cam"): ((2.3, 0.5), (0.0, 0.0), None, None),
+    ("digit", "cam,wrist"): ((1.6, 1.5), (0.3, 0.5), None, None),
+}
+
+
+# --- one rollout --------------------------------------------------------------------------
+def tactile_of(modalities) -> str:
+    return "skin" if "skin" in modalities else "digit" if "digit" in modalities else "none"
+
+
+def latest(obs: dict) -> dict:
+    """The env's windows -> what the policy reads: the last frame / reading of each stream."""
+    return {k: (v if k == "proprio" else v[-1]) for k, v in obs.items()}
+
+
+_WORKER = {}
+
+
+def rollout(job: dict) -> dict:
+    """One episode of a checkpoint on one configuration; never raises for a simulation failure."""
+    import torch
+
+    import visk
+    from sim import make_env
+
+    torch.set_num_threads(1)  # one core per worker; workers are the parallelism
+    key = (job["ckpt"], job["sensors"], job["variation"], job["skin_instance"])
+    if _WORKER.get("key") != key:
+        _WORKER.clear()
+        _WORKER.update(key=key, runner=visk.Runner(job["ckpt"]),
+                       env=make_env(job["task"], sensors=job["sensors"], variation=job["variation"],
+                                    camera_hz=EVAL_CAMERA_HZ, skin_instance=job["skin_instance"]))
+    runner, env = _WORKER["runner"], _WORKER["env"]
+    tic, steps, failure, success = time.time(), 0, None, False
+    frames = [] if job["video"] else None
+    try:
+        obs, _ = env.reset(config=job["config"], seed=job["seed"])
+        runner.reset(obs["skin"][:5] if "skin" in obs else None)
+        done = False
+        while not done:
+            if frames is not None:
+                frames.append(obs)
+            action = runner.act(latest(obs))
+            if not np.all(np.isfinite(action)):
+                raise FloatingPointError("the policy produced a non-finite action")
+            obs, _, terminated, truncated, info = env.step(action)
+            steps += 1
+            done = terminated or truncated
+        success, failure = info["success"], info["failure"] or (None if info["success"] else "timeout")
+    except (ValueError, FloatingPointError, RuntimeError) as e:  # a blow-up is this episode's failure
+        failure = f"error: {e}"
+    result = {"config_id": job["config_id"], "seed": job["seed"], "success": bool(success), "failure": failure,
+              "steps": steps, "wall_s": round(time.time() - tic, 2)}
+    if frames:
+        from data.video import write_episode_video
+
+        episode = {k: np.stack([f[k] for f in frames]) for k in frames[0] if k != "proprio"}
+        write_episode_video(job["video"], episode, caption=f"{job['task']} cfg {job['config_id']} "
+                            f"{'success' if success else failure}")
+    return result
+
+
+def configs_for(task_name: str, which: str, n: int, config_seed: int) -> list[tuple[int, dict]]:
+    from sim.tasks import TASKS
+
+    task = TASKS[task_name]()
+    if which == "held-out":
+        configs = task.held_out_configs()
+        return list(enumerate(configs[:n]))
+    rng = np.random.default_rng(RANDOM_CONFIG_SEED_BASE + config_seed)
+    return [(i, task.sample_config(rng)) for i in range(n)]
+
+
+def checkpoint_info(ckpt: Path) -> dict:
+    """What a run's checkpoint says about itself: task, sensors, modalities, training seed."""
+    import torch
+
+    path = ckpt / "checkpoints" / "last.pt" if ckpt.is_dir() else ckpt
+    if not path.exists():
+        raise typer.BadParameter(f"no checkpoint at {path}; train one with train.py", param_hint="--ckpt")
+    try:
+        state = torch.load(path, map_location="cpu", weights_only=True)
+    except Exception as e:  # a truncated or foreign file
+        raise typer.BadParameter(f"{path} is not a readable checkpoint: {e}", param_hint="--ckpt") from None
+    run, config = state.get("run", {}), state.get("config", {})
+    if "task" not in run or "modalities" not in config:
+        raise typer.BadParameter(f"{path} lacks the run's task or modalities; was it written by train.py?",
+                                 param_hint="--ckpt")
+    return {"path": str(path), "run_dir": str(path.parent.parent), "task": run["task"],
+            "sensors": tuple(run.get("sensors", ())), "modalities": list(config["modalities"]),
+            "train_seed": run.get("seed", 0), "preset": config.get("preset")}
+
+
+@app.command()
+def run(
+    ckpt: Path = typer.Option(..., help="a run folder (uses checkpoints/last.pt) or a .pt file"),
+    episodes: int = typer.Option(10, help="episodes (the held-out set has 10)"),
+    variation: str = typer.Option(None, help="a named task variation (Table II)"),
+    configs: str = typer.Option("held-out", help="held-out (the fixed 10) or random"),
+    config_seed: int = typer.Option(0, help="with --configs random: which fresh draw"),
+    skin_instance: int = typer.Option(None, help="simulated skin to evaluate with [default: 0; book: a new one, 1]"),
+    workers: int = typer.Option(1, help="parallel rollout processes"),
+    video: int = typer.Option(0, help="save the first K rollouts as mp4"),
+    name: str = typer.Option(None, help="results file name under RUN/eval/ [default: from the options]"),
+):
+    info = checkpoint_info(ckpt)
+    from sim.tasks import TASKS
+
+    task = info["task"]
+    if variation is not None and variation not in TASKS[task].variations:
+        raise typer.BadParameter(f"unknown variation {variation!r} for {task}; allowed: {', '.join(TASKS[task].variations)}",
+                                 param_hint="--variation")
+    if configs not in ("held-out", "random"):
+        raise typer.BadParameter(f"unknown config set {configs!r}; allowed: held-out, random", param_hint="--configs")
+    needs = {"skin"} if "skin" in info["modalities"] else {"digit"} if "digit" in info["modalities"] else set()
+    if not needs <= set(info["sensors"]):
+        raise typer.BadParameter(f"the policy reads {sorted(needs)} but was trained on a store with sensors "
+                                 f"{list(info['sensors'])}", param_hint="--ckpt")
+    if episodes < 1 or workers < 1:
+        raise typer.BadParameter("--episodes and --workers must be at least 1")
+    if configs == "held-out" and episodes > 10:
+        raise typer.BadParameter("the held-out set has 10 configurations; use --configs random for more",
+                                 param_hint="--episodes")
+    skin_instance = NEW_SKIN_TASKS.get(task, 0) if skin_instance is None else skin_instance
+    out_dir = Path(info["run_dir"]) / "eval"
+    name = name or "-".join([variation or "in-domain", configs] + ([f"s{config_seed}"] if configs == "random" else [])
+                            + [f"skin{skin_instance}"])
+    jobs = [{"ckpt": info["path"], "task": task, "sensors": info["sensors"], "variation": variation,
+             "skin_instance": skin_instance, "config_id": cid, "config": cfg,
+             "seed": int(np.random.SeedSequence([RANDOM_CONFIG_SEED_BASE, cid, config_seed]).generate_state(1)[0]),
+             "video": str(out_dir / f"{name}-cfg{cid}.mp4") if i < video else None}
+            for i, (cid, cfg) in enumerate(configs_for(task, configs, episodes, config_seed))]
+    results = []
+    pool = mp.get_context("spawn").Pool(workers) if workers > 1 else None
+    try:
+        stream = pool.imap(rollout, jobs) if pool else map(rollout, jobs)
+        bar = tqdm(stream, total=len(jobs), desc=f"eval {Path(info['run_dir']).name}", unit="ep")
+        for r in bar:
+            results.append(r)
+            bar.set_postfix_str(f"success {sum(x['success'] for x in results)}/{len(results)}")
+    finally:
+        if pool:
+            pool.terminate()
+    summary = {"task": task, "tactile": tactile_of(info["modalities"]), "modalities": info["modalities"],
+               "preset": info["preset"], "train_seed": info["train_seed"], "variation": variation, "configs": configs,
+               "config_seed": config_seed if configs == "random" else None, "skin_instance": skin_instance,
+               "checkpoint": info["path"], "episodes": len(results), "successes": sum(r["success"] for r in results),
+               "results": results}
+    out_dir.mkdir(parents=True, exist_ok=True)
+    tmp = out_dir / f".{name}.json.tmp"
+    tmp.write_text(json.dumps(summary, indent=1))
+    tmp.replace(out_dir / f"{name}.json")
+    print(f"{task} {','.join(info['modalities'])}: {summary['successes']}/{len(results)} "
+          f"-> {out_dir / f'{name}.json'}")
+
+
+# --- tables ----------------------------------------------------------------------------------
+def load_results(paths) -> list[dict]:
+    """Every eval JSON under the given run folders (or the JSON files themselves)."""
+    found = []
+    for p in map(Path, paths):
+        files = [p] if p.suffix == ".json" else sorted((p / "eval").glob("*.json")) if p.is_dir() else []
+        found += [json.loads(f.read_text()) for f in files]
+    return found
+
+
+def cell(values: list[float]) -> str:
+    """Successes out of 10 over seeds: mean +- sample std (ddof 1; 0 for a single seed)."""
+    if not values:
+        return "-"
+    std = float(np.std(values, ddof=1)) if len(values) > 1 else 0.0
+    return f"{np.mean(values):.1f} +- {std:.1f}"
+
+
+def out_of_10(r: dict) -> float:
+    return 10.0 * r["successes"] / r["episodes"]
+
+
+def table_one(results: list[dict]) -> tuple[str, dict]:
+    """Markdown Table I (in-domain, held-out configurations) and the cell values behind it."""
+    cells: dict[tuple, list[float]] = {}
+    for r in results:
+        if r["variation"] is None and r["configs"] == "held-out":
+            mods = ",".join(m for m in r["modalities"] if m not in ("skin", "digit"))
+            cells.setdefault((r["tactile"], mods, r["task"]), []).append(out_of_10(r))
+    tasks = [t for t in schema.TASKS if any(k[2] == t for k in cells)]
+    rows = sorted({k[:2] for k in cells}, key=lambda k: (TACTILE_ROWS.index(k[0]), k[1]))
+    lines = ["| tactile | modalities | " + " | ".join(f"{t} (sim)" for t in tasks) + " | " +
+             " | ".join(f"{t} (paper)" for t in tasks) + " |",
+             "|---|---|" + "---|" * (2 * len(tasks))]
+    for tactile, mods in rows:
+        paper = PAPER_TABLE_I.get((tactile, mods))
+        sim = [cell(cells.get((tactile, mods, t), [])) for t in tasks]
+        ref = [(f"{paper[schema.TASKS.index(t)][0]:.1f} +- {paper[schema.TASKS.index(t)][1]:.1f}"
+                if paper and paper[schema.TASKS.index(t)] else "-") for t in tasks]
+        lines.append(f"| {tactile} | {mods} | " + " | ".join(sim) + " | " + " | ".join(ref) + " |")
+    return "\n".join(lines), cells
+
+
+def table_two(results: list[dict]) -> str:
+    """Table II: each variation, tactile policy vs the matching vision-only one."""
+    cells: dict[tuple, list[float]] = {}
+    for r in results:
+        if r["configs"] == "held-out":
+            cells.setdefault((r["task"], r["variation"] or "in-domain", r["tactile"]), []).append(out_of_10(r))
+    variations = sorted({k[:2] for k in cells if k[1] != "in-domain"})
+    if not variations:
+        return ""
+    lines = ["| task | variation | vision-only | ViSk |", "|---|---|---|---|"]
+    for task, var in variations:
+        lines.append(f"| {task} | {var} | {cell(cells.get((task, var, 'none'), []))} | "
+                     f"{cell(cells.get((task, var, 'skin'), []))} |")
+    return "\n".join(lines)
+
+
+def bar_chart(cells: dict, path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    rows = sorted({k[:2] for k in cells}, key=lambda k: (TACTILE_ROWS.index(k[0]), k[1]))
+    tasks = [t for t in schema.TASKS if any(k[2] == t for k in cells)]
+    fig, ax = plt.subplots(figsize=(2 + 1.8 * len(tasks), 3.5))
+    width = 0.8 / max(len(rows), 1)
+    for i, (tactile, mods) in enumerate(rows):
+        vals = [cells.get((tactile, mods, t), []) for t in tasks]
+        means = [np.mean(v) if v else 0 for v in vals]
+        stds = [np.std(v, ddof=1) if len(v) > 1 else 0 for v in vals]
+        ax.bar(np.arange(len(tasks)) + i * width, means, width, yerr=stds, capsize=2, label=f"{tactile}: {mods}")
+    ax.set_xticks(np.arange(len(tasks)) + width * (len(rows) - 1) / 2, tasks)
+    ax.set_ylabel("successes / 10 (held-out)")
+    ax.set_ylim(0, 10)
+    ax.legend(fontsize=7, ncol=2)
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
+@app.command()
+def table(runs: list[Path] = typer.Argument(..., help="run folders (their eval/*.json) or result JSON files"),
+          plot: Path = typer.Option(Path("outputs/table1.png"), help="bar chart PNG")):
+    results = load_results(runs)
+    if not results:
+        raise typer.BadParameter("no evaluation results found; run `evaluate.py run` first", param_hint="RUNS")
+    text, cells = table_one(results)
+    print(text)
+    two = table_two(results)
+    if two:
+        print("\n" + two)
+    if cells:
+        bar_chart(cells, plot)
+        print(f"\nbar chart: {plot}")
+
+
+@app.command("compare-sensors")
+def compare_sensors(task: str = typer.Option(..., help="plug or usb"),
+                    runs: list[Path] = typer.Argument(..., help="run folders of AnySkin and DIGIT policies")):
+    """AnySkin vs DIGIT on one task: each DIGIT variant (raw, minus first frame), and the better."""
+    if task not in ("plug", "usb"):
+        raise typer.BadParameter(f"the paper compares sensors on plug and usb, not {task!r}", param_hint="--task")
+    import torch
+
+    groups: dict[str, list[float]] = {}
+    for r in load_results(runs):
+        if r["task"] != task or r["variation"] is not None or r["configs"] != "held-out" or r["tactile"] == "none":
+            continue
+        label = "AnySkin"
+        if r["tactile"] == "digit":
+            mode = torch.load(r["checkpoint"], map_location="cpu", weights_only=True)["config"]["digit_mode"]
+            label = f"DIGIT ({'raw' if mode == 'raw' else 'minus first frame'})"
+        mods = ",".join(m for m in r["modalities"] if m not in ("skin", "digit"))
+        groups.setdefault(f"{label}, {mods}", []).append(out_of_10(r))
+    if not groups:
+        raise typer.BadParameter(f"no AnySkin or DIGIT results for {task}", param_hint="RUNS")
+    print(f"| {task}: sensor, modalities | successes / 10 |\n|---|---|")
+    for label in sorted(groups):
+        print(f"| {label} | {cell(groups[label])} |")
+    for mods in sorted({k.split(", ", 1)[1] for k in groups}):
+        skin = groups.get(f"AnySkin, {mods}")
+        digit = [np.mean(v) for k, v in groups.items() if k.startswith("DIGIT") and k.endswith(f", {mods}")]
+        if skin and digit:
+            best = max(digit)
+            gain = f"{(np.mean(skin) - best) / best:+.0%}" if best > 0 else "n/a (best DIGIT is 0)"
+            print(f"{mods}: AnySkin {np.mean(skin):.1f} vs best DIGIT {best:.1f}: {gain}")
+
+
+# --- the whole chain ---------------------------------------------------------------------------
+QUICK_SCOPE = {"tasks": ["plug"], "rows": ["cam,wrist", "cam,wrist,skin"], "seeds": 1, "preset": "quick"}
+FULL_ROWS = [f"{m}{t}" for t in ("", ",skin") for m in ("cam", "cam,proprio", "cam,wrist", "cam,wrist,proprio")]
+DIGIT_ROWS = ["cam,digit", "cam,wrist,digit"]
+
+
+def stage(cmd: list[str], label: str) -> None:
+    print(f"\n=== {label}\n$ {' '.join(cmd)}", flush=True)
+    tic = time.time()
+    done = subprocess.run([sys.executable, *cmd])
+    if done.returncode:
+        print(f"stage failed ({label}); fix it and rerun reproduce: finished stages are skipped", file=sys.stderr)
+        raise typer.Exit(done.returncode)
+    print(f"--- {label}: {time.time() - tic:.0f} s", flush=True)
+
+
+@app.command()
+def reproduce(
+    quick: bool = typer.Option(False, help="the README's main job: plug, cam+wrist vs cam+wrist+skin, one seed, quick preset"),
+    tasks: str = typer.Option(None, help="comma list of tasks [default: all four; quick: plug]"),
+    rows: str = typer.Option(None, help="semicolon list of modality rows, e.g. 'cam,wrist;cam,wrist,skin'"),
+    seeds: int = typer.Option(None, help="training seeds per row [default 3; quick 1]"),
+    preset: str = typer.Option(None, help="model preset [default paper; quick: quick]"),
+    workers: int = typer.Option(2, help="processes for recording and evaluation"),
+    root: Path = typer.Option(Path("outputs/reproduce"), help="where demos, runs and tables go"),
+):
+    """record -> train -> evaluate -> table for a scope; rerun to resume (finished stages are skipped)."""
+    scope = dict(QUICK_SCOPE) if quick else {"tasks": list(schema.TASKS), "rows": FULL_ROWS, "seeds": 3, "preset": "paper"}
+    if tasks:
+        scope["tasks"] = [t.strip() for t in tasks.split(",")]
+    if rows:
+        scope["rows"] = [r.strip() for r in rows.split(";") if r.strip()]
+    scope["seeds"] = seeds or scope["seeds"]
+    scope["preset"] = preset or scope["preset"]
+    bad = [t for t in scope["tasks"] if t not in schema.TASKS]
+    if bad:
+        raise typer.BadParameter(f"unknown task {bad[0]!r}; allowed: {', '.join(schema.TASKS)}", param_hint="--tasks")
+    for r in scope["rows"]:
+        try:
+            schema.parse_modalities(r)
+        except ValueError as e:
+            raise typer.BadParameter(f"row {r!r}: {e}", param_hint="--rows")
+    tic, run_dirs = time.time(), []
+    for task in scope["tasks"]:
+        task_rows = scope["rows"] + (DIGIT_ROWS if not quick and not rows and task in ("plug", "usb") else [])
+        for sensor in sorted({"digit" if "digit" in r else "skin" for r in task_rows}):
+            store = root / "demos" / f"{task}{'-digit' if sensor == 'digit' else ''}.zarr"
+            stage(["record.py", "--task", task, "--sensors", sensor, "--out", str(store), "--workers", str(workers)]
+                  + (["--quick"] if quick else []) + (["--resume"] if store.exists() else []), f"record {store.name}")
+        for r in task_rows:
+            mods = schema.parse_modalities(r)
+            store = root / "demos" / f"{task}{'-digit' if 'digit' in mods else ''}.zarr"
+            for seed in range(scope["seeds"]):
+                run_dir = root / "runs" / f"{task}_{'-'.join(mods)}_{scope['preset']}_s{seed}"
+                run_dirs.append(run_dir)
+                stage(["train.py", "--data", str(store), "--modalities", ",".join(mods), "--preset", scope["preset"],
+                       "--seed", str(seed), "--out", str(run_dir)] + (["--resume"] if run_dir.exists() else []),
+                      f"train {run_dir.name}")
+                result = run_dir / "eval" / f"in-domain-held-out-skin{NEW_SKIN_TASKS.get(task, 0)}.json"
+                if not result.exists():
+                    stage(["evaluate.py", "run", "--ckpt", str(run_dir), "--workers", str(workers)],
+                          f"evaluate {run_dir.name}")
+    stage(["evaluate.py", "table", *map(str, run_dirs), "--plot", str(root / "table1.png")], "table")
+    print(f"reproduce finished in {(time.time() - tic) / 60:.1f} min; outputs under {root}")
+
+
+if __name__ == "__main__":
+    app()

@@ -1,0 +1,69 @@
+"""Table aggregation on hand-made results: means, sample stds, layout, Table II, sensor comparison."""
+import json
+
+import pytest
+from typer.testing import CliRunner
+
+import evaluate
+
+
+def result(task, modalities, successes, seed, variation=None, episodes=10):
+    return {"task": task, "tactile": evaluate.tactile_of(modalities), "modalities": modalities, "train_seed": seed,
+            "variation": variation, "configs": "held-out", "episodes": episodes, "successes": successes,
+            "preset": "quick", "skin_instance": 0, "config_seed": None, "checkpoint": "x", "results": []}
+
+
+def test_cell_is_mean_and_sample_std():
+    assert evaluate.cell([0.0, 1.0, 1.0]) == "0.7 +- 0.6"  # the paper's USB cam row
+    assert evaluate.cell([5.0]) == "5.0 +- 0.0"
+    assert evaluate.cell([]) == "-"
+
+
+def test_table_one_layout_and_values():
+    rs = [result("plug", ["cam", "wrist"], s, i) for i, s in enumerate((2, 4, 3))]
+    rs += [result("plug", ["cam", "wrist", "skin"], s, i) for i, s in enumerate((8, 9, 10))]
+    rs += [result("card", ["cam", "wrist", "skin"], 5, 0, episodes=5)]  # 5/5 counts as 10/10
+    rs += [result("plug", ["cam", "wrist", "skin"], 0, 0, variation="color")]  # not in Table I
+    text, cells = evaluate.table_one(rs)
+    lines = text.splitlines()
+    assert lines[0].startswith("| tactile | modalities | plug (sim) | card (sim) | plug (paper) | card (paper)")
+    assert lines[2] == "| none | cam,wrist | 3.0 +- 1.0 | - | 3.6 +- 0.5 | 1.3 +- 0.5 |"
+    assert lines[3] == "| skin | cam,wrist | 9.0 +- 1.0 | 10.0 +- 0.0 | 6.6 +- 1.5 | 1.0 +- 1.0 |"
+    assert cells[("skin", "cam,wrist", "plug")] == [8.0, 9.0, 10.0]
+
+
+def test_table_two_pairs_visk_with_vision_only():
+    rs = [result("plug", ["cam", "wrist"], 1, 0, variation="color"),
+          result("plug", ["cam", "wrist", "skin"], 6, 0, variation="color"),
+          result("plug", ["cam", "wrist", "skin"], 8, 1, variation="color")]
+    assert evaluate.table_two(rs).splitlines()[2] == "| plug | color | 1.0 +- 0.0 | 7.0 +- 1.4 |"
+
+
+def test_table_command_reads_run_folders_and_writes_a_chart(tmp_path):
+    for i, (mods, s) in enumerate([(["cam", "wrist"], 3), (["cam", "wrist", "skin"], 7)]):
+        (tmp_path / f"r{i}" / "eval").mkdir(parents=True)
+        (tmp_path / f"r{i}" / "eval" / "in-domain.json").write_text(json.dumps(result("usb", mods, s, 0)))
+    out = CliRunner().invoke(evaluate.app, ["table", str(tmp_path / "r0"), str(tmp_path / "r1"),
+                                            "--plot", str(tmp_path / "t.png")])
+    assert out.exit_code == 0, out.output
+    assert "| skin | cam,wrist | 7.0 +- 0.0 |" in out.output
+    assert (tmp_path / "t.png").stat().st_size > 1000
+
+
+@pytest.mark.parametrize("args, message", [
+    (["table", "/nonexistent"], "no evaluation results found"),
+    (["run", "--ckpt", "/nonexistent"], "no checkpoint at"),
+    (["compare-sensors", "--task", "card", "/x"], "compares sensors on plug and usb"),
+    (["reproduce", "--tasks", "peg"], "unknown task 'peg'"),
+    (["reproduce", "--rows", "cam,nose"], "unknown modality 'nose'"),
+])
+def test_usage_errors_exit_2_with_one_line(args, message):
+    out = CliRunner().invoke(evaluate.app, args)
+    assert out.exit_code == 2 and message in out.output
+
+
+def test_corrupt_checkpoint_is_a_usage_error(tmp_path):
+    bad = tmp_path / "last.pt"
+    bad.write_bytes(b"not a checkpoint")
+    out = CliRunner().invoke(evaluate.app, ["run", "--ckpt", str(bad)])
+    assert out.exit_code == 2 and "not a readable checkpoint" in out.output

@@ -5,7 +5,7 @@ the fastest renderer on a machine without a GPU. Static cameras look at the task
 (x 0.30..0.60, y -0.25..0.25 on the table) from the front, the left and over the robot's right
 shoulder; the wrist camera sits on the gripper body and looks along the fingers.
 
-    python -m sim.cameras --out docs/views.png    # the README picture of the four views
+    python -m sim.cameras --out docs/views.png    # the README picture: four views of each task
 """
 from __future__ import annotations
 
@@ -77,19 +77,22 @@ def views_picture(images: dict[str, np.ndarray], scale: int = 2) -> np.ndarray:
 def main() -> None:
     import cv2
 
-    from sim.world import TASK_CENTRE, Workcell
+    from schema import TASKS
+    from sim import make_env
 
-    ap = argparse.ArgumentParser(description="Save a picture of the four camera views.")
+    ap = argparse.ArgumentParser(description="Save a picture of the four camera views, one row per task.")
     ap.add_argument("--out", default="docs/views.png")
+    ap.add_argument("--tasks", default=",".join(TASKS))
     args = ap.parse_args()
-    world = Workcell(sensors=("skin",))
-    cx, cy = TASK_CENTRE
-    world.add_box((0.05, 0.04, 0.02), (cx + 0.05, cy - 0.08, 0.02), colour=(0.2, 0.45, 0.8, 1))  # a fixture
-    peg = world.add_box((0.008, 0.008, 0.025), (cx, cy, 0.3), mass=0.05, colour=(0.85, 0.3, 0.2, 1))
-    world.reset_robot((cx, cy, 0.12), (1, 0, 0, 0), opening=0.04)
-    world.grasp(peg, (0, 0, 0.01), (0, 0, 0, 1), force=10.0)
+    rows = []
+    for task in args.tasks.split(","):
+        env = make_env(task, sensors=("skin",), camera_hz=10)
+        obs, _ = env.reset(config=env.task.held_out_configs()[0], seed=0)  # start pose, first held-out config
+        rows.append(views_picture({name: obs[name][-1] for name in CAMERAS}))
+        cv2.putText(rows[-1], task, (8, rows[-1].shape[0] - 10), cv2.FONT_HERSHEY_SIMPLEX, 0.7, (255, 255, 0), 2)
+        env.close()
+    picture = np.vstack(rows)
     os.makedirs(os.path.dirname(args.out) or ".", exist_ok=True)
-    picture = views_picture({name: world.render(name) for name in CAMERAS})
     cv2.imwrite(args.out, cv2.cvtColor(picture, cv2.COLOR_RGB2BGR))
     print(f"wrote {args.out} {picture.shape}")
 

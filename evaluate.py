@@ -88,7 +88,7 @@ def rollout(job: dict) -> dict:
                 raise FloatingPointError("the policy produced a non-finite action")
             obs, _, terminated, truncated, info = env.step(action)
             steps += 1
-            done = terminated or truncated
+            done = terminated or truncated or steps >= job["max_steps"]
         success, failure = info["success"], info["failure"] or (None if info["success"] else "timeout")
     except (ValueError, FloatingPointError, RuntimeError) as e:  # a blow-up is this episode's failure
         failure = f"error: {e}"
@@ -145,6 +145,7 @@ def run(
     workers: int = typer.Option(1, help="parallel rollout processes"),
     video: int = typer.Option(0, help="save the first K rollouts as mp4"),
     name: str = typer.Option(None, help="results file name under RUN/eval/ [default: from the options]"),
+    max_steps: int = typer.Option(None, help="cap each episode at N control steps [default: the task's limit]"),
 ):
     info = checkpoint_info(ckpt)
     from sim.tasks import TASKS
@@ -170,6 +171,7 @@ def run(
                             + [f"skin{skin_instance}"])
     jobs = [{"ckpt": info["path"], "task": task, "sensors": info["sensors"], "variation": variation,
              "skin_instance": skin_instance, "config_id": cid, "config": cfg,
+             "max_steps": max_steps or TASKS[task].max_steps,
              "seed": int(np.random.SeedSequence([RANDOM_CONFIG_SEED_BASE, cid, config_seed]).generate_state(1)[0]),
              "video": str(out_dir / f"{name}-cfg{cid}.mp4") if i < video else None}
             for i, (cid, cfg) in enumerate(configs_for(task, configs, episodes, config_seed))]
@@ -187,7 +189,7 @@ def run(
     summary = {"task": task, "tactile": tactile_of(info["modalities"]), "modalities": info["modalities"],
                "preset": info["preset"], "train_seed": info["train_seed"], "variation": variation, "configs": configs,
                "config_seed": config_seed if configs == "random" else None, "skin_instance": skin_instance,
-               "checkpoint": info["path"], "episodes": len(results), "successes": sum(r["success"] for r in results),
+               "max_steps": jobs[0]["max_steps"], "checkpoint": info["path"], "episodes": len(results), "successes": sum(r["success"] for r in results),
                "results": results}
     out_dir.mkdir(parents=True, exist_ok=True)
     tmp = out_dir / f".{name}.json.tmp"

@@ -211,7 +211,9 @@ def make_config(preset: str, modalities, digit_mode: str = "raw") -> dict:
     if digit_mode not in DIGIT_MODES:
         raise ValueError(f"unknown DIGIT mode {digit_mode!r}; allowed: {', '.join(DIGIT_MODES)}")
     modalities = schema.parse_modalities(modalities)
-    return {"preset": preset, **dataclasses.asdict(PRESETS[preset]), "modalities": list(modalities),
+    sizes = dataclasses.asdict(PRESETS[preset])
+    sizes["channels"] = list(sizes["channels"])  # JSON has no tuples; keep config == its JSON round trip
+    return {"preset": preset, **sizes, "modalities": list(modalities),
             "keys": list(schema.modality_keys(modalities)), "digit_mode": digit_mode, "chunk": schema.CHUNK}
 
 
@@ -227,7 +229,6 @@ class Policy(nn.Module):
         super().__init__()
         self.config = dict(config)
         p = Preset(**{f.name: config[f.name] for f in dataclasses.fields(Preset)})
-        p = dataclasses.replace(p, channels=tuple(p.channels))
         keys = config["keys"]
         self.cameras = [k for k in keys if k in schema.CAMERAS]
         self.digits = [k for k in keys if k in schema.DIGITS]
@@ -273,9 +274,12 @@ class Policy(nn.Module):
         features = self.trunk(torch.cat(tokens, dim=1))[:, -1]
         return self.head(features).view(b, self.chunk, schema.ACTION_DIM)
 
-    def loss(self, obs: dict, actions: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
-        """MSE in normalised action space over the chunk slots that lie inside the episode."""
-        err = (self(obs) - self.normalise_actions(actions)).pow(2).mean(-1)
+    def loss(self, predicted: torch.Tensor, actions: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
+        """MSE in normalised action space over the chunk slots that lie inside the episode.
+
+        Takes the forward output rather than obs, so a DDP wrapper can run the forward pass.
+        """
+        err = (predicted - self.normalise_actions(actions)).pow(2).mean(-1)
         return (err * mask).sum() / mask.sum().clamp(min=1)
 
     @torch.no_grad()

@@ -101,7 +101,9 @@ def test_loss_ignores_padded_slots():
     mask[:, 5:] = 0
     junk = actions.clone()
     junk[:, 5:] = 1e6  # whatever sits past an episode's end must not matter
-    assert policy.loss(obs, actions, mask).item() == pytest.approx(policy.loss(obs, junk, mask).item())
+    predicted = policy(obs)
+    assert policy.loss(predicted, actions, mask).item() == pytest.approx(policy.loss(predicted, junk, mask).item())
+    assert policy.loss(predicted, junk, mask).item() <= 1  # Tanh outputs vs zero targets
 
 
 # --- ensembling: hand-computed cases --------------------------------------------------------

@@ -37,27 +37,33 @@ app = typer.Typer(add_completion=False, pretty_exceptions_enable=False, rich_mar
 
 # --- augmentation: on the batch, in torch, on the training device ----------------------------
 def augment(images: torch.Tensor, pad: int = 4) -> torch.Tensor:
-    """Random shift (crop 128 of the image padded by `pad`) and colour jitter, per image."""
-    b, c, h, w = images.shape
+    """(B, H, W, 3) uint8 -> (B, 3, H, W) float in [0, 1], shifted and colour-jittered per image.
+
+    Shift: a random crop of the image padded by `pad` edge pixels, done as clamped indices.
+    Jitter: brightness 0.3, contrast 0.3, saturation 0.2 are each linear in the pixel, so they
+    compose into one 3x3 colour map plus an offset per image: one pass over the pixels (this
+    machine is memory-bound), clamped once at the end rather than after every stage.
+    """
+    b, h, w, _ = images.shape
     dev = images.device
-    padded = F.pad(images, (pad,) * 4, mode="replicate")
-    dy, dx = torch.randint(0, 2 * pad + 1, (2, b, 1), device=dev)
-    rows, cols = torch.arange(h, device=dev) + dy, torch.arange(w, device=dev) + dx
-    x = padded[torch.arange(b, device=dev)[:, None, None, None], torch.arange(c, device=dev)[None, :, None, None],
-               rows[:, None, :, None], cols[:, None, None, :]]
+    dy, dx = torch.randint(-pad, pad + 1, (2, b, 1), device=dev)
+    rows = (torch.arange(h, device=dev) + dy).clamp_(0, h - 1)
+    cols = (torch.arange(w, device=dev) + dx).clamp_(0, w - 1)
+    x = torch.gather(images.reshape(b, h, w * 3), 1, rows[:, :, None].expand(b, h, w * 3)).view(b, h, w, 3)
+    x = torch.gather(x, 2, cols[:, None, :, None].expand(b, h, w, 3))
 
     def factor(spread):
-        return 1 + (torch.rand(b, 1, 1, 1, device=dev) * 2 - 1) * spread
+        return 1 + (torch.rand(b, 1, 1, device=dev) * 2 - 1) * spread
 
-    def gray(z):
-        return (0.299 * z[:, 0:1] + 0.587 * z[:, 1:2] + 0.114 * z[:, 2:3])
-
-    x = x * factor(0.3)  # brightness
-    mean = gray(x).mean((1, 2, 3), keepdim=True)
-    x = (x - mean) * factor(0.3) + mean  # contrast
-    g = gray(x)
-    x = (x - g) * factor(0.2) + g  # saturation
-    return x.clamp_(0, 1)
+    luma = torch.tensor([0.299, 0.587, 0.114], device=dev)
+    brightness, contrast, saturation = factor(0.3), factor(0.3), factor(0.2)
+    # saturation s: x -> s x + (1 - s) gray(x); contrast c about the mean gray m of the brightened image
+    sat = saturation * torch.eye(3, device=dev) + (1 - saturation) * luma  # rows: output channels
+    colour = contrast * brightness * sat / 255.0
+    mean_gray = (x.sum((1, 2), dtype=torch.float32) / (h * w)) @ luma / 255.0  # (B,)
+    offset = (1 - contrast[:, 0, 0]) * brightness[:, 0, 0] * mean_gray
+    y = torch.matmul(x.float().view(b, h * w, 3), colour.transpose(1, 2)) + offset[:, None, None]
+    return y.clamp_(0, 1).view(b, h, w, 3).movedim(-1, -3)
 
 
 def to_device(batch: dict, device, train: bool) -> dict:
@@ -65,10 +71,10 @@ def to_device(batch: dict, device, train: bool) -> dict:
     obs = {}
     for key, value in batch.items():
         value = value.to(device, non_blocking=True)
-        if key in schema.CAMERAS + schema.DIGITS:
+        if train and key in schema.CAMERAS:  # DIGIT images are not photographs of a scene
+            value = augment(value)
+        elif key in schema.CAMERAS + schema.DIGITS:
             value = visk.images_to_tensor(value)
-            if train and key in schema.CAMERAS:  # DIGIT images are not photographs of a scene
-                value = augment(value)
         obs[key] = value
     return obs
 

@@ -95,8 +95,12 @@ def digit_input(frames: np.ndarray, first: np.ndarray | None) -> np.ndarray:
 
 
 def images_to_tensor(images: torch.Tensor) -> torch.Tensor:
-    """(..., H, W, 3) uint8 (or int16 differences) -> (..., 3, H, W) float in [0, 1] ([-1, 1])."""
-    return images.movedim(-1, -3).float().div_(255.0)
+    """(..., H, W, 3) uint8 (or int16 differences) -> (..., 3, H, W) float in [0, 1] ([-1, 1]).
+
+    Converted in the stored HWC layout and then viewed as CHW: a channels-last tensor, which is
+    both the cheap conversion and the faster input for the CPU convolutions.
+    """
+    return images.float().div_(255.0).movedim(-1, -3)
 
 
 # --- image encoder: ResNet-18 stem + two stages with GroupNorm, then spatial softmax --------

@@ -113,11 +113,11 @@ def test_sampler_is_seeded_and_its_state_round_trips(store_path):
 
 
 def test_augmentation_shifts_by_at_most_the_padding_and_is_seeded():
-    images = torch.zeros(64, 3, 128, 128)
-    images[:, :, 60:68, 60:68] = 1.0
+    images = torch.zeros(64, 128, 128, 3, dtype=torch.uint8)
+    images[:, 60:68, 60:68] = 255
     torch.manual_seed(0)
     out = train.augment(images)
-    assert out.shape == images.shape and out.min() >= 0 and out.max() <= 1
+    assert out.shape == (64, 3, 128, 128) and out.dtype == torch.float32 and out.min() >= 0 and out.max() <= 1
     rows = out[:, 0].amax(2).argmax(1)  # first bright row of each image
     assert rows.min() >= 56 and rows.max() <= 64 and len(rows.unique()) > 3
     assert len(out[:, :, 0, 0].unique()) > 3  # contrast moved the black background

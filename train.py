@@ -30,6 +30,7 @@ from data import sampler as sampling
 from data.store import StoreError
 
 VAL_SAMPLES = 512  # validation steps per evaluation, evenly spaced over the validation episodes
+# data_share: time spent producing the batch (sampling, transfer, augmentation) over the step time
 METRICS = ("step", "train_loss", "val_loss", "samples_per_s", "data_share", "elapsed_s")
 
 app = typer.Typer(add_completion=False, pretty_exceptions_enable=False, rich_markup_mode=None)
@@ -199,7 +200,7 @@ def main(
     splits = [s.split(val_fraction, seed) for s in stores]
     train_demos = sampling.load(stores, [t for t, _ in splits], config["modalities"], digit_mode)
     val_demos = (sampling.load(stores, [v for _, v in splits], config["modalities"], digit_mode)
-                 if any(len(v) for _, v in splits) else None)
+                 if main_rank and any(len(v) for _, v in splits) else None)  # rank 0 validates
     stats = sampling.statistics(train_demos)
 
     # Same initial weights on every rank; from here each rank draws its own randomness.
@@ -217,7 +218,7 @@ def main(
 
     start, rows = 0, []
     if resume and last.exists():
-        ckpt = torch.load(last, map_location=dev, weights_only=True)
+        ckpt = torch.load(last, map_location="cpu", weights_only=True)  # RNG states must stay on the CPU
         if ckpt["config"] != config:
             raise typer.BadParameter(f"{last} was trained with another model config; choose another --out",
                                      param_hint="--resume")

@@ -46,26 +46,30 @@ def sync(device):
         torch.cuda.synchronize()
 
 
-def bench_training(policy, demos, batch, steps, device) -> tuple[float, float]:
-    """(samples/s, share of step time spent producing the batch) over `steps` timed steps."""
+def bench_training(policy, demos, batch, steps, device) -> dict:
+    """Median seconds per training step and per phase: sampling (index gather into RAM arrays),
+    preparation (to the device, uint8 -> float, augmentation) and the model (forward, backward,
+    AdamW). Medians, because other work on a shared machine only ever adds time."""
     sampler = sampling.Sampler(demos, seed=0)
     optimiser = torch.optim.AdamW(policy.parameters(), lr=1e-4, weight_decay=1e-4)
     policy.train()
-    t_data = t_total = 0.0
+    phases = []
     for i in range(steps + 2):  # two warm-up steps
         t0 = time.perf_counter()
-        obs = train.to_device(sampler.sample(batch), device, train=True)
-        sync(device)
+        batch_ = sampler.sample(batch)
         t1 = time.perf_counter()
+        obs = train.to_device(batch_, device, train=True)
+        sync(device)
+        t2 = time.perf_counter()
         loss = policy.loss(policy(obs), obs["action"], obs["mask"])
         optimiser.zero_grad(set_to_none=True)
         loss.backward()
         optimiser.step()
         sync(device)
         if i >= 2:
-            t_data += t1 - t0
-            t_total += time.perf_counter() - t0
-    return batch * steps / t_total, t_data / t_total
+            phases.append((t1 - t0, t2 - t1, time.perf_counter() - t2))
+    sample, prepare, model = np.median(np.array(phases), axis=0)
+    return {"step": sample + prepare + model, "sample": sample, "prepare": prepare, "model": model}
 
 
 def bench_inference(policy, repeats: int = 50) -> float:
@@ -98,12 +102,14 @@ def main(steps: int = typer.Option(5, help="timed training steps per preset"),
         policy = visk.Policy(visk.make_config(name, MODALITIES)).to(dev)
         count = lambda m: sum(p.numel() for p in m.parameters()) / 1e6
         batch = paper_batch if name == "paper" else preset.batch_size
-        rate, share = bench_training(policy, demos, batch, steps, dev)
+        t = bench_training(policy, demos, batch, steps, dev)
         latency = bench_inference(policy)
         print(f"{name:5s}: {count(policy):.3f} M parameters (image encoder {count(policy.camera_encoder):.3f}, "
               f"skin {count(policy.skin_encoder):.3f}, trunk {count(policy.trunk):.3f}, head {count(policy.head):.3f})")
-        print(f"       training {rate:.1f} samples/s at batch {batch} ({batch / rate * 1000:.0f} ms/step), "
-              f"data loading {100 * share:.1f} % of a step; inference {latency:.1f} ms per 10 Hz step")
+        print(f"       training {batch / t['step']:.1f} samples/s at batch {batch} ({1000 * t['step']:.0f} ms/step): "
+              f"data loading {100 * t['sample'] / t['step']:.1f} %, augmentation and transfer "
+              f"{100 * t['prepare'] / t['step']:.1f} %, model {100 * t['model'] / t['step']:.1f} %")
+        print(f"       inference {latency:.1f} ms per 10 Hz step (Runner.act, batch 1, CPU)")
 
 
 if __name__ == "__main__":

@@ -183,7 +183,7 @@ def test_resume_gives_the_same_weights_as_an_uninterrupted_run(store_path, tmp_p
 def test_two_process_gloo_ddp(store_path, tmp_path):
     torchrun = shutil.which("torchrun") or pytest.skip("torchrun not on PATH")
     env = dict(os.environ, OMP_NUM_THREADS="1", PYTHONPATH=str(ROOT))
-    cmd = [torchrun, "--nproc-per-node", "2", "--master-port", "29571", str(ROOT / "train.py"),
+    cmd = [torchrun, "--standalone", "--nproc-per-node", "2", str(ROOT / "train.py"),  # standalone: a free port
            *map(str, train_args(store_path, tmp_path / "ddp", 4, "--eval-every", 4, "--checkpoint-every", 4))]
     proc = subprocess.run(cmd, cwd=ROOT, env=env, capture_output=True, text=True, timeout=120)
     assert proc.returncode == 0, proc.stderr[-3000:]

@@ -75,10 +75,10 @@ def load(stores, episode_ids, modalities, digit_mode: str = "raw") -> Demos:
         for i in ids:
             ep = store.episode(int(i), keys=[k for k in ("action", "proprio", *keys) if k in store.keys])
             n = len(ep["action"])
-            for k in image_keys:
-                parts[k].append(ep[k][:, -1])
+            for k in image_keys:  # copies: a view would keep the whole window (3 frames a step) alive
+                parts[k].append(ep[k][:, -1].copy())
             for k in first:
-                first[k].append(ep[k][0, 0])
+                first[k].append(ep[k][0, 0].copy())
             if schema.SKIN in keys:
                 readings = ep[schema.SKIN] - visk.skin_baseline(ep[schema.SKIN].reshape(-1, schema.SKIN_DIM))
                 parts["skin"].append(readings[:, -1])

@@ -190,6 +190,9 @@ def main(
         raise typer.BadParameter(f"batch {batch_size} does not split over {world} ranks", param_hint="--batch-size")
     main_rank = rank == 0
     task = stores[0].attrs["task"]
+    if any(s.attrs["task"] != task for s in stores):
+        raise typer.BadParameter(f"the stores hold different tasks ({', '.join(s.attrs['task'] for s in stores)}); "
+                                 "train one task per run", param_hint="--data")
     out = out or Path("runs") / f"{task}_{'-'.join(config['modalities'])}_{preset}_s{seed}"
     ckpt_dir = out / "checkpoints"
     last = ckpt_dir / "last.pt"
@@ -229,7 +232,7 @@ def main(
         set_rng_state(ckpt["rng"][rank], sampler)
         start = ckpt["step"]
         rows = read_metrics(out / "metrics.csv", start)
-    run = {"data": [str(d) for d in data], "steps": steps, "batch_size": batch_size, "seed": seed,
+    run = {"data": [str(d) for d in data], "task": task, "sensors": stores[0].attrs["sensors"], "steps": steps, "batch_size": batch_size, "seed": seed,
            "device": str(dev), "world_size": world, "val_fraction": val_fraction, "checkpoint_every": checkpoint_every,
            "eval_every": eval_every, "train_episodes": [t.tolist() for t, _ in splits],
            "val_episodes": [v.tolist() for _, v in splits]}

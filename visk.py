@@ -225,7 +225,7 @@ class Policy(nn.Module):
     """obs dict (schema keys) -> (B, CHUNK, ACTION_DIM) actions.
 
     Inputs as the sampler and the Runner give them: images float (B, 3, H, W) (see
-    images_to_tensor), skin baselined in uT (B, 15), proprio raw (B, 8). Skin scale, proprio
+    images_to_tensor), skin baselined in uT (B, 15), proprio raw (B, 7). Skin scale, proprio
     mean/std and the action range are buffers, so they travel in the state dict.
     """
 
@@ -331,7 +331,7 @@ class Runner:
     """Runs a Policy one 10 Hz step at a time: runner.reset(first_skin_readings); runner.act(obs).
 
     obs holds the latest frames (128, 128, 3) uint8 per camera/DIGIT key, skin (15,) raw uT,
-    proprio (8,). The skin baseline is the median of the 5 readings given to reset(); given
+    proprio (7,). The skin baseline is the median of the 5 readings given to reset(); given
     None, the first skin reading act() sees becomes the baseline.
     """
 

@@ -79,7 +79,7 @@ def test_normalisation_lives_in_the_checkpoint(tmp_path):
     torch.manual_seed(0)
     policy = visk.Policy(visk.make_config("quick", "cam,skin,proprio"))
     policy.set_stats({"action_centre": np.full(7, 0.3), "action_half_range": np.full(7, 0.01),
-                      "proprio_mean": np.ones(8), "proprio_std": np.full(8, 2.0), "skin_scale": np.full(15, 250.0)})
+                      "proprio_mean": np.ones(schema.PROPRIO_DIM), "proprio_std": np.full(schema.PROPRIO_DIM, 2.0), "skin_scale": np.full(15, 250.0)})
     path = tmp_path / "p.pt"
     torch.save({"config": policy.config, "model": policy.state_dict()}, path)
     loaded = visk.load_policy(path)

@@ -1,0 +1,59 @@
+"""evaluate.py run end to end: a tiny real checkpoint in the real simulator (short capped rollouts)."""
+import json
+
+import pytest
+import torch
+from typer.testing import CliRunner
+
+import evaluate
+from tests.test_train import make_store, run_train, train_args
+
+
+@pytest.fixture(scope="module")
+def tiny_run(tmp_path_factory):
+    root = tmp_path_factory.mktemp("eval")
+    store = make_store(root / "plug.zarr", episodes=4, length=12)
+    result = run_train(*train_args(store, root / "run", 2))
+    assert result.exit_code == 0, result.output
+    return root / "run"
+
+
+def evaluate_run(*args):
+    return CliRunner().invoke(evaluate.app, ["run", *map(str, args)])
+
+
+def test_tiny_checkpoint_evaluates_and_worker_count_does_not_matter(tiny_run):
+    common = ["--ckpt", tiny_run, "--episodes", 2, "--max-steps", 4]
+    one = evaluate_run(*common, "--name", "w1")
+    two = evaluate_run(*common, "--name", "w2", "--workers", 2)
+    assert one.exit_code == 0 and two.exit_code == 0, one.output + two.output
+    r1 = json.loads((tiny_run / "eval" / "w1.json").read_text())
+    r2 = json.loads((tiny_run / "eval" / "w2.json").read_text())
+    assert r1["task"] == "plug" and r1["tactile"] == "skin" and r1["episodes"] == 2 and r1["configs"] == "held-out"
+    assert [r["config_id"] for r in r1["results"]] == [0, 1]
+    strip = lambda rs: [{k: v for k, v in r.items() if k != "wall_s"} for r in rs]  # noqa: E731
+    assert strip(r1["results"]) == strip(r2["results"])
+    assert all(r["steps"] == 4 and r["failure"] == "timeout" for r in r1["results"])
+
+
+def test_a_rollout_that_blows_up_is_a_failure_not_a_crash(tiny_run, tmp_path):
+    state = torch.load(tiny_run / "checkpoints" / "last.pt", weights_only=True)
+    state["model"] = {k: v.float().fill_(float("nan")) if v.is_floating_point() else v for k, v in state["model"].items()}
+    bad = tmp_path / "run" / "checkpoints" / "last.pt"
+    bad.parent.mkdir(parents=True)
+    torch.save(state, bad)
+    result = evaluate_run("--ckpt", tmp_path / "run", "--episodes", 1, "--max-steps", 3)
+    assert result.exit_code == 0, result.output
+    (row,) = json.loads(next((tmp_path / "run" / "eval").glob("*.json")).read_text())["results"]
+    assert not row["success"] and row["failure"].startswith("error:") and "non-finite" in row["failure"]
+
+
+def test_unknown_variation_and_missing_sensor_are_usage_errors(tiny_run, tmp_path):
+    result = evaluate_run("--ckpt", tiny_run, "--variation", "purple")
+    assert result.exit_code == 2 and "unknown variation 'purple' for plug" in result.output
+    state = torch.load(tiny_run / "checkpoints" / "last.pt", weights_only=True)
+    state["run"]["sensors"] = []
+    path = tmp_path / "nosensor.pt"
+    torch.save(state, path)
+    result = evaluate_run("--ckpt", path)
+    assert result.exit_code == 2 and "the policy reads ['skin']" in result.output

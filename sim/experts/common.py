@@ -46,3 +46,12 @@ def step_toward(current, goal, speed: float) -> np.ndarray:
     dist = np.linalg.norm(delta)
     max_step = speed / CONTROL_HZ
     return delta if dist <= max_step else delta * (max_step / dist)
+
+
+def commanded_pose(world) -> tuple[np.ndarray, np.ndarray]:
+    """The controller's current target (position m, rotation matrix): where the operator holds the hand.
+
+    A teleoperator always knows their own command; its difference from the actual TCP is the lag a blocked
+    move shows (the impedance arm presses with stiffness x lag).
+    """
+    return world._target_pos.copy(), world._target_rot.copy()

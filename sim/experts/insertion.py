@@ -1,0 +1,178 @@
+"""The insertion expert for plug and usb: approach, touch, feel around in a spiral, push in when it drops.
+
+A careful teleoperator with a plug in hand: they see the socket only to a few millimetres and do not know
+exactly where the plug sits in the fingers, so they bring it over their best guess, lower it slowly until
+they feel it land on the socket face, then slide it around in a widening spiral while pressing lightly;
+when it drops into the slots they push it home. A drop that does not go on (a blade caught on an edge)
+makes them lift a little and carry on searching.
+
+What it may know (sim/experts/common.py): the socket pose with a person's perception error, drawn once per
+episode; its own commanded hand pose; the pad's contact forces (with touch=True only). The spiral and the
+press force are what REFERENCE section 4 measured to work with a force-limited grip.
+touch=False: the same estimate, no feedback: it lowers the plug onto its guess and pushes.
+"""
+from __future__ import annotations
+
+import numpy as np
+import pybullet as p
+
+from schema import CONTROL_HZ
+from sim.experts.common import ExpertParams, commanded_pose, perturb_direction, step_toward
+from sim.tasks.geom import MM, box_corners, grasp_pose_in_tcp, pose, yaw_quat
+from sim.world import STIFFNESS_POS, matrix_to_rotvec, quat_to_matrix
+
+ABOVE = 8 * MM  # the descent starts this far above the estimated contact height
+TOUCH_SHEAR = 2.0  # N: a pad-shear change this big (vs the reset baseline) is a touch
+TOUCH_LAG = 1.0 * MM  # or the hand held back this far behind a downward command
+SEARCH_FORCE = 8.0  # N pressed on the socket face while feeling around
+PUSH_FORCE = 12.0  # N pushing home (the world's lead cap bounds it anyway)
+PITCH_PER_CLEARANCE = 1.8  # spiral pitch / clearance per side
+SEARCH_RADIUS = 10 * MM
+SEARCH_SPEED = 0.01  # m/s along the spiral
+ON_TRACK = 1.0 * MM  # the spiral point only advances while the hand is this close to it
+CAUGHT_STEPS = 3  # this many steps off the spiral: a pin edge has caught on a hole's rim...
+HOP = 1.0 * MM  # ...so ease off and lift this far for a step, then slide on
+DROP = 1.5 * MM  # the hand this far below the touch height: the pins are going in
+STALL_STEPS = 8  # control steps pushing without going deeper: a false drop
+LIFT = 3 * MM  # lift this far off a false drop before searching on
+ROT_STEP = np.radians(2.0)  # rad per control step when turning to the estimated yaw
+
+
+def clearance_of(scene) -> float:
+    """Smallest gap per side between a pin and its hole (m): the geometry a person knows by eye."""
+    gaps = []
+    for pin, (x0, x1, y0, y1) in zip(scene.pins, scene.holes):
+        gaps += [(x1 - x0) / 2 - pin.half[0], (y1 - y0) / 2 - pin.half[1]]
+    return float(min(gaps))
+
+
+def spiral_point(theta: float, pitch: float) -> np.ndarray:
+    """Archimedean spiral r = pitch * theta / 2 pi: consecutive turns are `pitch` apart."""
+    r = pitch * theta / (2 * np.pi)
+    return np.array([r * np.cos(theta), r * np.sin(theta)])
+
+
+class InsertionExpert:
+    def __init__(self, env, seed: int = 0, touch: bool = True, **params):
+        self.env, self.world, self.touch = env, env.world, touch
+        self.params = ExpertParams(**params)
+        self.seed = seed
+        self.phase = "approach"
+
+    # --- episode start: the one look at the scene -----------------------------------------------
+    def reset(self, obs, info) -> None:
+        prm, scene = self.params, self.env.task.scene
+        self.rng = np.random.default_rng(self.seed)
+        fix_pos, fix_quat = pose(self.world.client, scene.fixture)
+        fix_yaw = p.getEulerFromQuaternion(fix_quat)[2]
+        est_pos = np.asarray(fix_pos) + self.rng.normal(0, prm.perception_mm * MM, 3)
+        est_yaw = fix_yaw + np.radians(self.rng.normal(0, prm.perception_yaw_deg))
+
+        # The hand's goal orientation: fingers down, turned by the estimated fixture yaw.
+        _, start_quat = self.env.task.start_pose()
+        self.goal_rot = quat_to_matrix(p.multiplyTransforms((0, 0, 0), yaw_quat(est_yaw), (0, 0, 0),
+                                                            start_quat)[1])
+        # Where the TCP must be for the pins' tip centroid (nominal grasp) to sit on the holes' centroid.
+        tips = np.concatenate([box_corners(b) for b in scene.pins])
+        tip_obj = np.array([tips[:, 0].mean(), tips[:, 1].mean(), tips[:, 2].min()])
+        g_pos, g_quat = grasp_pose_in_tcp(0.0, 0.0, 0.0)
+        tip_tcp = np.asarray(g_pos) + quat_to_matrix(g_quat) @ tip_obj
+        holes = np.array([[(h[0] + h[1]) / 2, (h[2] + h[3]) / 2] for h in scene.holes]).mean(0)
+        hole_world = est_pos + quat_to_matrix(yaw_quat(est_yaw)) @ np.array([holes[0], holes[1], scene.top])
+        self.goal = hole_world - self.goal_rot @ tip_tcp  # TCP position with the tips just on the face
+
+        self.pitch = PITCH_PER_CLEARANCE * clearance_of(scene)
+        self.baseline = self._shear()
+        self.phase = "approach"
+        self.theta = 0.0
+        self.touch_z = None
+        self.best_z = None
+        self.stall = 0
+        self.lift_to = None
+
+    # --- feedback --------------------------------------------------------------------------------
+    def _shear(self) -> np.ndarray:
+        rows = self.world.pad_contacts()
+        return rows[:, 3:5].sum(0) if len(rows) else np.zeros(2)
+
+    def _touching(self, tcp: np.ndarray, target: np.ndarray) -> bool:
+        if not self.touch:
+            return False
+        shear = np.linalg.norm(self._shear() - self.baseline) > TOUCH_SHEAR
+        return shear or (tcp[2] - target[2]) > TOUCH_LAG
+
+    # --- one 10 Hz decision ------------------------------------------------------------------------
+    def act(self, obs) -> np.ndarray:
+        prm = self.params
+        tcp = self.world.tcp_pose()[0]
+        target, target_rot = commanded_pose(self.world)
+        press = None  # N to press down with, where in contact
+        if self.phase == "approach":
+            waypoint, speed = self.goal + [0, 0, ABOVE], prm.approach_speed
+            if np.linalg.norm(tcp - waypoint) < 1 * MM:
+                self.phase = "descend"
+            if self._touching(tcp, target):  # a big error in height: touched on the way
+                self._start_search(tcp)
+        if self.phase == "descend":
+            waypoint, speed = np.array([*self.goal[:2], tcp[2] - 0.01]), prm.contact_speed
+            if self._touching(tcp, target):
+                self._start_search(tcp)
+            elif not self.touch and tcp[2] < self.goal[2] + 1 * MM:
+                self.phase = "push"  # no feel: lower onto the guess and push
+        if self.phase == "search":
+            waypoint, speed, press = self._search_step(tcp)
+        if self.phase == "lift":
+            waypoint, speed = np.array([*tcp[:2], self.lift_to]), prm.contact_speed
+            if tcp[2] >= self.lift_to - 0.3 * MM:
+                self.phase, self.stall, self.best_z = "search", 0, None
+        if self.phase == "insert":
+            waypoint, speed, press = self._insert_step(tcp)
+        if self.phase == "push":
+            waypoint, speed, press = np.array([*self.goal[:2], tcp[2]]), prm.contact_speed, PUSH_FORCE
+
+        delta = step_toward(target, waypoint, speed)
+        if press is not None:  # force by lag: the impedance arm presses with stiffness x lead
+            delta[2] = (tcp[2] - press / STIFFNESS_POS) - target[2]
+        delta = perturb_direction(delta, self.rng, prm.perturb_deg)
+        turn = matrix_to_rotvec(self.goal_rot @ target_rot.T)
+        angle = np.linalg.norm(turn)
+        if angle > ROT_STEP:
+            turn *= ROT_STEP / angle
+        return np.concatenate([delta, turn, [1.0]])
+
+    def _start_search(self, tcp) -> None:
+        self.phase = "search"
+        self.touch_z = tcp[2]
+        self.centre = tcp[:2].copy()
+        self.caught = 0
+
+    def _search_step(self, tcp):
+        """Slide along the spiral around the touch point, pressing lightly; a drop starts the insertion."""
+        if tcp[2] < self.touch_z - DROP:
+            self.phase, self.stall, self.best_z = "insert", 0, tcp[2]
+            return self._insert_step(tcp)
+        point = self.centre + spiral_point(self.theta, self.pitch)
+        if np.linalg.norm(tcp[:2] - point) < ON_TRACK:
+            self.caught = 0
+            r = np.linalg.norm(point - self.centre)
+            self.theta += SEARCH_SPEED / CONTROL_HZ / max(r, self.pitch)
+            if r > SEARCH_RADIUS:
+                self.theta = 0.0  # nothing found: start the spiral over
+            point = self.centre + spiral_point(self.theta, self.pitch)
+        else:
+            self.caught += 1
+        if self.caught >= CAUGHT_STEPS:
+            self.caught = 0
+            return np.array([*point, tcp[2] + HOP]), self.params.contact_speed, None
+        return np.array([*point, tcp[2]]), self.params.contact_speed, SEARCH_FORCE
+
+    def _insert_step(self, tcp):
+        """Push straight down where it dropped; going no deeper for a while means a false drop."""
+        if tcp[2] < self.best_z - 0.2 * MM:
+            self.best_z, self.stall = tcp[2], 0
+        else:
+            self.stall += 1
+        if self.stall > STALL_STEPS:
+            self.phase, self.lift_to = "lift", self.touch_z + LIFT
+            self.theta += 0.5 * np.pi  # carry on past the false spot
+        return np.array([*tcp[:2], tcp[2]]), self.params.contact_speed, PUSH_FORCE

@@ -26,15 +26,15 @@ TOUCH_SHEAR = 2.0  # N: a pad-shear change this big (vs the reset baseline) is a
 TOUCH_LAG = 1.0 * MM  # or the hand held back this far behind a downward command
 SEARCH_FORCE = 8.0  # N pressed on the socket face while feeling around
 PUSH_FORCE = 12.0  # N pushing home (the world's lead cap bounds it anyway)
-PITCH_PER_CLEARANCE = 1.8  # spiral pitch / clearance per side
+PITCH_PER_CLEARANCE = 1.4  # spiral pitch / clearance per side (1.8 let the noisy path miss holes)
 SEARCH_RADIUS = 10 * MM
-SEARCH_SPEED = 0.01  # m/s along the spiral
+SEARCH_SPEED = 0.02  # m/s along the spiral: covers the 10 mm radius in about 20 s
 ON_TRACK = 1.0 * MM  # the spiral point only advances while the hand is this close to it
-CAUGHT_STEPS = 3  # this many steps off the spiral: a pin edge has caught on a hole's rim...
-HOP = 1.0 * MM  # ...so ease off and lift this far for a step, then slide on
+CAUGHT_STEPS = 3  # this many steps held off the spiral: a pin edge may have caught on a hole's rim
 DROP = 1.5 * MM  # the hand this far below the touch height: the pins are going in
-STALL_STEPS = 8  # control steps pushing without going deeper: a false drop
-LIFT = 3 * MM  # lift this far off a false drop before searching on
+STALL_STEPS = 5  # control steps pushing without going deeper: a false drop
+LIFT = 1 * MM  # lift this far off a false drop before searching on
+SKIP = 1.5 * MM  # and carry on this far along the spiral, past the false spot
 ROT_STEP = np.radians(2.0)  # rad per control step when turning to the estimated yaw
 
 
@@ -124,7 +124,7 @@ class InsertionExpert:
         if self.phase == "lift":
             waypoint, speed = np.array([*tcp[:2], self.lift_to]), prm.contact_speed
             if tcp[2] >= self.lift_to - 0.3 * MM:
-                self.phase, self.stall, self.best_z = "search", 0, None
+                self.phase, self.caught = "search", 0
         if self.phase == "insert":
             waypoint, speed, press = self._insert_step(tcp)
         if self.phase == "push":
@@ -161,10 +161,10 @@ class InsertionExpert:
             point = self.centre + spiral_point(self.theta, self.pitch)
         else:
             self.caught += 1
-        if self.caught >= CAUGHT_STEPS:
-            self.caught = 0
-            return np.array([*point, tcp[2] + HOP]), self.params.contact_speed, None
-        return np.array([*point, tcp[2]]), self.params.contact_speed, SEARCH_FORCE
+        if self.caught >= CAUGHT_STEPS:  # held back: often a pin on a hole's rim; let go sideways and push
+            self.phase, self.stall, self.best_z = "insert", 0, tcp[2]
+            return self._insert_step(tcp)
+        return np.array([*point, tcp[2]]), SEARCH_SPEED, SEARCH_FORCE
 
     def _insert_step(self, tcp):
         """Push straight down where it dropped; going no deeper for a while means a false drop."""
@@ -174,5 +174,5 @@ class InsertionExpert:
             self.stall += 1
         if self.stall > STALL_STEPS:
             self.phase, self.lift_to = "lift", self.touch_z + LIFT
-            self.theta += 0.5 * np.pi  # carry on past the false spot
+            self.theta += SKIP / max(np.linalg.norm(tcp[:2] - self.centre), self.pitch)
         return np.array([*tcp[:2], tcp[2]]), self.params.contact_speed, PUSH_FORCE

@@ -31,6 +31,9 @@ SEARCH_RADIUS = 10 * MM
 SEARCH_SPEED = 0.02  # m/s along the spiral: covers the 10 mm radius in about 20 s
 ON_TRACK = 1.0 * MM  # the spiral point only advances while the hand is this close to it
 CAUGHT_STEPS = 3  # this many steps held off the spiral: a pin edge may have caught on a hole's rim
+DIP = 0.15 * MM  # caught this far below the touch height: a pin tip is partly in a hole
+BACK_OFF = 0.3 * MM  # pushing in after a catch, first step back this far from the wall it hooked on
+LOCAL_RADIUS = 1.5 * MM  # a hooked pin that did not go in: feel around the spot out to this radius
 DROP = 1.5 * MM  # the hand this far below the touch height: the pins are going in
 STALL_STEPS = 5  # control steps pushing without going deeper: a false drop
 LIFT = 1 * MM  # lift this far off a false drop before searching on
@@ -84,7 +87,6 @@ class InsertionExpert:
         self.pitch = PITCH_PER_CLEARANCE * clearance_of(scene)
         self.baseline = self._shear()
         self.phase = "approach"
-        self.theta = 0.0
         self.touch_z = None
         self.best_z = None
         self.stall = 0
@@ -143,36 +145,63 @@ class InsertionExpert:
     def _start_search(self, tcp) -> None:
         self.phase = "search"
         self.touch_z = tcp[2]
-        self.centre = tcp[:2].copy()
+        self.spiral = Spiral(tcp[:2].copy(), SEARCH_RADIUS)
+        self.main = None  # the big spiral, kept while feeling around a catch
         self.caught = 0
 
     def _search_step(self, tcp):
-        """Slide along the spiral around the touch point, pressing lightly; a drop starts the insertion."""
+        """Slide along the spiral, pressing lightly; a drop starts the insertion, a catch a push."""
         if tcp[2] < self.touch_z - DROP:
-            self.phase, self.stall, self.best_z = "insert", 0, tcp[2]
+            self._start_insert(tcp, tcp[:2], hooked=False)
             return self._insert_step(tcp)
-        point = self.centre + spiral_point(self.theta, self.pitch)
+        point = self.spiral.point(self.pitch)
         if np.linalg.norm(tcp[:2] - point) < ON_TRACK:
             self.caught = 0
-            r = np.linalg.norm(point - self.centre)
-            self.theta += SEARCH_SPEED / CONTROL_HZ / max(r, self.pitch)
-            if r > SEARCH_RADIUS:
-                self.theta = 0.0  # nothing found: start the spiral over
-            point = self.centre + spiral_point(self.theta, self.pitch)
+            if not self.spiral.advance(SEARCH_SPEED / CONTROL_HZ, self.pitch):  # this spiral is used up
+                self.spiral, self.main = self.main or Spiral(self.spiral.centre, SEARCH_RADIUS), None
+            point = self.spiral.point(self.pitch)
         else:
             self.caught += 1
-        if self.caught >= CAUGHT_STEPS:  # held back: often a pin on a hole's rim; let go sideways and push
-            self.phase, self.stall, self.best_z = "insert", 0, tcp[2]
+        if self.caught >= CAUGHT_STEPS:
+            # Held back. Dipped a little too: a pin tip hooked on the far wall of its hole, so ease back off
+            # that wall and push. Not dipped: a pin stuck on the face; a push and a lift free it.
+            hooked = tcp[2] < self.touch_z - DIP
+            away = (point - tcp[:2]) / max(np.linalg.norm(point - tcp[:2]), 1e-9)
+            self._start_insert(tcp, tcp[:2] - (BACK_OFF * away if hooked else 0.0), hooked)
             return self._insert_step(tcp)
         return np.array([*point, tcp[2]]), SEARCH_SPEED, SEARCH_FORCE
 
+    def _start_insert(self, tcp, xy, hooked: bool) -> None:
+        self.phase, self.stall, self.best_z, self.insert_xy = "insert", 0, tcp[2], np.array(xy)
+        self.hooked = hooked
+
     def _insert_step(self, tcp):
-        """Push straight down where it dropped; going no deeper for a while means a false drop."""
+        """Push straight down; going no deeper for a while means a false drop or a catch that did not go in."""
         if tcp[2] < self.best_z - 0.2 * MM:
             self.best_z, self.stall = tcp[2], 0
         else:
             self.stall += 1
         if self.stall > STALL_STEPS:
-            self.phase, self.lift_to = "lift", self.touch_z + LIFT
-            self.theta += SKIP / max(np.linalg.norm(tcp[:2] - self.centre), self.pitch)
-        return np.array([*tcp[:2], tcp[2]]), self.params.contact_speed, PUSH_FORCE
+            self.caught = 0
+            if self.hooked and self.main is None:  # a hole within a millimetre or two: feel around it first
+                self.phase, self.main, self.spiral = "search", self.spiral, Spiral(tcp[:2].copy(), LOCAL_RADIUS)
+            else:  # lift clear and search on past the false spot
+                self.phase, self.lift_to = "lift", self.touch_z + LIFT
+                self.spiral.theta += SKIP / max(np.linalg.norm(tcp[:2] - self.spiral.centre), self.pitch)
+        return np.array([*self.insert_xy, tcp[2]]), self.params.contact_speed, PUSH_FORCE
+
+
+class Spiral:
+    """An Archimedean spiral r = pitch * theta / 2 pi around `centre`, walked out to `radius`."""
+
+    def __init__(self, centre: np.ndarray, radius: float):
+        self.centre, self.radius, self.theta = centre, radius, 0.0
+
+    def point(self, pitch: float) -> np.ndarray:
+        return self.centre + spiral_point(self.theta, pitch)
+
+    def advance(self, distance: float, pitch: float) -> bool:
+        """Walk `distance` further along; False once past the radius."""
+        r = pitch * self.theta / (2 * np.pi)
+        self.theta += distance / max(r, pitch)
+        return r <= self.radius

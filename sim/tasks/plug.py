@@ -67,7 +67,7 @@ def plug_boxes(variation):
 class PlugTask(HeldObjectTask):
     name = "plug"
     variations = ("ground-pin", "shape", "size", "color")
-    max_steps = 300
+    max_steps = 450  # 45 s: a careful search for an 8 mm (3 sigma) estimate error needs ~35 s after the approach
     grid_x = (0.415, 0.485)  # 7 cm
     grid_y = (-0.10, 0.10)  # 20 cm
     start_pos = (0.45, 0.0, 0.16)

@@ -52,7 +52,7 @@ def stick_boxes(variation):
 class UsbTask(HeldObjectTask):
     name = "usb"
     variations = ("cable", "stick2")
-    max_steps = 300
+    max_steps = 450  # 45 s: a careful search for an 8 mm (3 sigma) estimate error needs ~35 s after the approach
     grid_x = (0.375, 0.525)  # 15 cm
     grid_y = (-0.10, 0.10)  # 20 cm
     start_pos = (0.45, 0.0, 0.16)

@@ -1,0 +1,89 @@
+"""The insertion expert (plug, usb): it succeeds by touch, is deterministic, and is blind without touch."""
+import numpy as np
+import pytest
+
+from sim.env import make_env
+from sim.expert import run_episode
+from sim.experts import make_expert
+from sim.experts.insertion import Spiral, spiral_point
+from sim.probe import balanced_accuracy, fit_logistic
+
+# Two configurations per task that the full expert solves quickly (a small estimate error): the test checks
+# that the whole loop (touch, search, push) works through the real physics, not the success rate.
+CASES = {"plug": (9, 7), "usb": (0, 1)}
+
+
+@pytest.fixture(scope="module", params=sorted(CASES))
+def env(request):
+    e = make_env(request.param, sensors=(), camera_hz=0)
+    yield e
+    e.close()
+
+
+def test_expert_inserts_two_configurations(env):
+    for seed in CASES[env.task.name]:
+        config = env.task.sample_config(np.random.default_rng(seed))
+        r = run_episode(env, config, seed)
+        assert r["success"], f"{env.task.name} seed {seed}: {r['failure']} after {r['steps']} steps"
+        assert "search" in r["phases"] and r["phases"][-1] == "insert"
+
+
+def test_same_seed_same_actions(env):
+    config = env.task.sample_config(np.random.default_rng(3))
+    runs = []
+    for _ in range(2):
+        obs, info = env.reset(config=config, seed=3)
+        expert = make_expert(env, seed=3)
+        expert.reset(obs, info)
+        actions = []
+        for _ in range(30):
+            actions.append(expert.act(obs))
+            obs, *_ = env.step(actions[-1])
+        runs.append(np.array(actions))
+    np.testing.assert_array_equal(runs[0], runs[1])
+
+
+def test_no_touch_expert_never_searches(env):
+    config = env.task.sample_config(np.random.default_rng(CASES[env.task.name][0]))
+    obs, info = env.reset(config=config, seed=1)
+    expert = make_expert(env, seed=1, touch=False)
+    expert.reset(obs, info)
+    phases = set()
+    for _ in range(60):
+        obs, _, term, trunc, _ = env.step(expert.act(obs))
+        phases.add(expert.phase)
+        if term or trunc:
+            break
+    assert "search" not in phases and "push" in phases
+
+
+def test_expert_speeds_are_a_careful_operator(env):
+    """Free-space moves at most ~5 cm/s, the gripper stays closed, rotations small."""
+    obs, info = env.reset(config=env.task.sample_config(np.random.default_rng(0)), seed=0)
+    expert = make_expert(env, seed=0)
+    expert.reset(obs, info)
+    for _ in range(20):
+        a = expert.act(obs)
+        assert np.linalg.norm(a[:3]) <= 0.05 / 10 + 1e-9 and a[6] == 1.0 and np.linalg.norm(a[3:6]) < 0.04
+        obs, *_ = env.step(a)
+
+
+def test_spiral_turns_are_one_pitch_apart():
+    pitch = 0.9e-3
+    a, b = spiral_point(4 * np.pi, pitch), spiral_point(6 * np.pi, pitch)
+    assert np.isclose(np.linalg.norm(b) - np.linalg.norm(a), pitch)
+    s = Spiral(np.zeros(2), radius=2e-3)
+    walked = 0
+    while s.advance(1e-4, pitch):
+        walked += 1
+    assert np.linalg.norm(s.point(pitch)) > 2e-3 and walked > 10
+
+
+def test_probe_logistic_regression_separates_and_scores():
+    rng = np.random.default_rng(0)
+    y = rng.random(400) < 0.2  # imbalanced, as free vs pressed is
+    x = rng.normal(size=(400, 3)) + 3.0 * y[:, None] * np.array([1.0, 0, 0])
+    predict = fit_logistic(x, y)
+    assert balanced_accuracy(y, predict(x)) > 0.9
+    assert balanced_accuracy(y, np.zeros(400, bool)) == 0.5
+    assert np.isnan(balanced_accuracy(np.ones(5, bool), np.ones(5, bool)))

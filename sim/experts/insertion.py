@@ -24,11 +24,12 @@ from sim.world import STIFFNESS_POS, matrix_to_rotvec, quat_to_matrix
 ABOVE = 8 * MM  # the descent starts this far above the estimated contact height
 TOUCH_SHEAR = 2.0  # N: a pad-shear change this big (vs the reset baseline) is a touch
 TOUCH_LAG = 1.0 * MM  # or the hand held back this far behind a downward command
-SEARCH_FORCE = 8.0  # N pressed on the socket face while feeling around
+# How hard and how fast to feel around, per task: a usb shell's 12 mm wide tip tilts into a port it half
+# covers, and dragged on at the plug's 8 N and 2 cm/s it is pulled through the port's rim (> 0.5 mm deep).
+SEARCH = {"plug": dict(force=8.0, speed=0.02), "usb": dict(force=5.0, speed=0.01)}  # N pressed, m/s along
 PUSH_FORCE = 12.0  # N pushing home (the world's lead cap bounds it anyway)
 PITCH_PER_CLEARANCE = 1.4  # spiral pitch / clearance per side (1.8 let the noisy path miss holes)
 SEARCH_RADIUS = 10 * MM
-SEARCH_SPEED = 0.02  # m/s along the spiral: covers the 10 mm radius in about 20 s
 ON_TRACK = 1.0 * MM  # the spiral point only advances while the hand is this close to it
 CAUGHT_STEPS = 3  # this many steps held off the spiral: a pin edge may have caught on a hole's rim
 DIP = 0.15 * MM  # caught this far below the touch height: a pin tip is partly in a hole
@@ -85,6 +86,7 @@ class InsertionExpert:
         self.goal = hole_world - self.goal_rot @ tip_tcp  # TCP position with the tips just on the face
 
         self.pitch = PITCH_PER_CLEARANCE * clearance_of(scene)
+        self.search_force, self.search_speed = SEARCH[self.env.task.name]["force"], SEARCH[self.env.task.name]["speed"]
         self.baseline = self._shear()
         self.phase = "approach"
         self.touch_z = None
@@ -135,6 +137,7 @@ class InsertionExpert:
         delta = step_toward(target, waypoint, speed)
         if press is not None:  # force by lag: the impedance arm presses with stiffness x lead
             delta[2] = (tcp[2] - press / STIFFNESS_POS) - target[2]
+
         delta = perturb_direction(delta, self.rng, prm.perturb_deg)
         turn = matrix_to_rotvec(self.goal_rot @ target_rot.T)
         angle = np.linalg.norm(turn)
@@ -152,28 +155,30 @@ class InsertionExpert:
     def _search_step(self, tcp):
         """Slide along the spiral, pressing lightly; a drop starts the insertion, a catch a push."""
         if tcp[2] < self.touch_z - DROP:
-            self._start_insert(tcp, tcp[:2], hooked=False)
+            self._start_insert(tcp, 0.0, hooked=False)
             return self._insert_step(tcp)
         point = self.spiral.point(self.pitch)
         if np.linalg.norm(tcp[:2] - point) < ON_TRACK:
             self.caught = 0
-            if not self.spiral.advance(SEARCH_SPEED / CONTROL_HZ, self.pitch):  # this spiral is used up
+            if not self.spiral.advance(self.search_speed / CONTROL_HZ, self.pitch):  # this spiral is used up
                 self.spiral, self.main = self.main or Spiral(self.spiral.centre, SEARCH_RADIUS), None
             point = self.spiral.point(self.pitch)
         else:
             self.caught += 1
-        if self.caught >= CAUGHT_STEPS:
-            # Held back. Dipped a little too: a pin tip hooked on the far wall of its hole, so ease back off
-            # that wall and push. Not dipped: a pin stuck on the face; a push and a lift free it.
-            hooked = tcp[2] < self.touch_z - DIP
+        dipped = tcp[2] < self.touch_z - DIP  # a pin tip partly in a hole
+        if self.caught >= CAUGHT_STEPS or dipped:
+            # Dipped and held back: a pin tip hooked on the far wall of its hole, so ease back off that wall
+            # and push. Dipped: stop dragging sideways (a pin scraping a wall as it drops in digs into it)
+            # and push. Held back on the face: a push and a lift free it.
             away = (point - tcp[:2]) / max(np.linalg.norm(point - tcp[:2]), 1e-9)
-            self._start_insert(tcp, tcp[:2] - (BACK_OFF * away if hooked else 0.0), hooked)
+            back = BACK_OFF * away if dipped and self.caught >= CAUGHT_STEPS else 0.0
+            self._start_insert(tcp, -back, hooked=dipped)
             return self._insert_step(tcp)
-        return np.array([*point, tcp[2]]), SEARCH_SPEED, SEARCH_FORCE
+        return np.array([*point, tcp[2]]), self.search_speed, self.search_force
 
-    def _start_insert(self, tcp, xy, hooked: bool) -> None:
-        self.phase, self.stall, self.best_z, self.insert_xy = "insert", 0, tcp[2], np.array(xy)
-        self.hooked = hooked
+    def _start_insert(self, tcp, nudge, hooked: bool) -> None:
+        self.phase, self.stall, self.best_z, self.hooked = "insert", 0, tcp[2], hooked
+        self.nudge = np.zeros(2) + nudge  # a sideways step that fades out: then the hole's walls guide the pins
 
     def _insert_step(self, tcp):
         """Push straight down; going no deeper for a while means a false drop or a catch that did not go in."""
@@ -188,7 +193,8 @@ class InsertionExpert:
             else:  # lift clear and search on past the false spot
                 self.phase, self.lift_to = "lift", self.touch_z + LIFT
                 self.spiral.theta += SKIP / max(np.linalg.norm(tcp[:2] - self.spiral.centre), self.pitch)
-        return np.array([*self.insert_xy, tcp[2]]), self.params.contact_speed, PUSH_FORCE
+        xy, self.nudge = tcp[:2] + self.nudge, self.nudge / 2
+        return np.array([*xy, tcp[2]]), self.params.contact_speed, PUSH_FORCE
 
 
 class Spiral:

@@ -1,0 +1,213 @@
+"""The insertion expert for plug and usb: approach, touch, feel around in a spiral, push in when it drops.
+
+A careful teleoperator with a plug in hand: they see the socket only to a few millimetres and do not know
+exactly where the plug sits in the fingers, so they bring it over their best guess, lower it slowly until
+they feel it land on the socket face, then slide it around in a widening spiral while pressing lightly;
+when it drops into the slots they push it home. A drop that does not go on (a blade caught on an edge)
+makes them lift a little and carry on searching.
+
+What it may know (sim/experts/common.py): the socket pose with a person's perception error, drawn once per
+episode; its own commanded hand pose; the pad's contact forces (with touch=True only). The spiral and the
+press force are what REFERENCE section 4 measured to work with a force-limited grip.
+touch=False: the same estimate, no feedback: it lowers the plug onto its guess and pushes.
+"""
+from __future__ import annotations
+
+import numpy as np
+import pybullet as p
+
+from schema import CONTROL_HZ
+from sim.experts.common import ExpertParams, commanded_pose, perturb_direction, step_toward
+from sim.tasks.geom import MM, box_corners, grasp_pose_in_tcp, pose, yaw_quat
+from sim.world import STIFFNESS_POS, matrix_to_rotvec, quat_to_matrix
+
+ABOVE = 8 * MM  # the descent starts this far above the estimated contact height
+TOUCH_SHEAR = 2.0  # N: a pad-shear change this big (vs the reset baseline) is a touch
+TOUCH_LAG = 1.0 * MM  # or the hand held back this far behind a downward command
+# How hard and how fast to feel around, per task: a usb shell's 12 mm wide tip tilts into a port it half
+# covers, and dragged on at the plug's 8 N and 2 cm/s it is pulled through the port's rim (> 0.5 mm deep).
+SEARCH = {"plug": dict(force=8.0, speed=0.02), "usb": dict(force=5.0, speed=0.01)}  # N pressed, m/s along
+PUSH_FORCE = 12.0  # N pushing home (the world's lead cap bounds it anyway)
+PITCH_PER_CLEARANCE = 1.4  # spiral pitch / clearance per side (1.8 let the noisy path miss holes)
+SEARCH_RADIUS = 10 * MM
+ON_TRACK = 1.0 * MM  # the spiral point only advances while the hand is this close to it
+CAUGHT_STEPS = 3  # this many steps held off the spiral: a pin edge may have caught on a hole's rim
+DIP = 0.15 * MM  # caught this far below the touch height: a pin tip is partly in a hole
+BACK_OFF = 0.3 * MM  # pushing in after a catch, first step back this far from the wall it hooked on
+LOCAL_RADIUS = 1.5 * MM  # a hooked pin that did not go in: feel around the spot out to this radius
+DROP = 1.5 * MM  # the hand this far below the touch height: the pins are going in
+STALL_STEPS = 5  # control steps pushing without going deeper: a false drop
+LIFT = 1 * MM  # lift this far off a false drop before searching on
+SKIP = 1.5 * MM  # and carry on this far along the spiral, past the false spot
+ROT_STEP = np.radians(2.0)  # rad per control step when turning to the estimated yaw
+
+
+def clearance_of(scene) -> float:
+    """Smallest gap per side between a pin and its hole (m): the geometry a person knows by eye."""
+    gaps = []
+    for pin, (x0, x1, y0, y1) in zip(scene.pins, scene.holes):
+        gaps += [(x1 - x0) / 2 - pin.half[0], (y1 - y0) / 2 - pin.half[1]]
+    return float(min(gaps))
+
+
+def spiral_point(theta: float, pitch: float) -> np.ndarray:
+    """Archimedean spiral r = pitch * theta / 2 pi: consecutive turns are `pitch` apart."""
+    r = pitch * theta / (2 * np.pi)
+    return np.array([r * np.cos(theta), r * np.sin(theta)])
+
+
+class InsertionExpert:
+    def __init__(self, env, seed: int = 0, touch: bool = True, **params):
+        self.env, self.world, self.touch = env, env.world, touch
+        self.params = ExpertParams(**params)
+        self.seed = seed
+        self.phase = "approach"
+
+    # --- episode start: the one look at the scene -----------------------------------------------
+    def reset(self, obs, info) -> None:
+        prm, scene = self.params, self.env.task.scene
+        self.rng = np.random.default_rng(self.seed)
+        fix_pos, fix_quat = pose(self.world.client, scene.fixture)
+        fix_yaw = p.getEulerFromQuaternion(fix_quat)[2]
+        est_pos = np.asarray(fix_pos) + self.rng.normal(0, prm.perception_mm * MM, 3)
+        est_yaw = fix_yaw + np.radians(self.rng.normal(0, prm.perception_yaw_deg))
+
+        # The hand's goal orientation: fingers down, turned by the estimated fixture yaw.
+        _, start_quat = self.env.task.start_pose()
+        self.goal_rot = quat_to_matrix(p.multiplyTransforms((0, 0, 0), yaw_quat(est_yaw), (0, 0, 0),
+                                                            start_quat)[1])
+        # Where the TCP must be for the pins' tip centroid (nominal grasp) to sit on the holes' centroid.
+        tips = np.concatenate([box_corners(b) for b in scene.pins])
+        tip_obj = np.array([tips[:, 0].mean(), tips[:, 1].mean(), tips[:, 2].min()])
+        g_pos, g_quat = grasp_pose_in_tcp(0.0, 0.0, 0.0)
+        tip_tcp = np.asarray(g_pos) + quat_to_matrix(g_quat) @ tip_obj
+        holes = np.array([[(h[0] + h[1]) / 2, (h[2] + h[3]) / 2] for h in scene.holes]).mean(0)
+        hole_world = est_pos + quat_to_matrix(yaw_quat(est_yaw)) @ np.array([holes[0], holes[1], scene.top])
+        self.goal = hole_world - self.goal_rot @ tip_tcp  # TCP position with the tips just on the face
+
+        self.pitch = PITCH_PER_CLEARANCE * clearance_of(scene)
+        self.search_force, self.search_speed = SEARCH[self.env.task.name]["force"], SEARCH[self.env.task.name]["speed"]
+        self.baseline = self._shear()
+        self.phase = "approach"
+        self.touch_z = None
+        self.best_z = None
+        self.stall = 0
+        self.lift_to = None
+
+    # --- feedback --------------------------------------------------------------------------------
+    def _shear(self) -> np.ndarray:
+        rows = self.world.pad_contacts()
+        return rows[:, 3:5].sum(0) if len(rows) else np.zeros(2)
+
+    def _touching(self, tcp: np.ndarray, target: np.ndarray) -> bool:
+        if not self.touch:
+            return False
+        shear = np.linalg.norm(self._shear() - self.baseline) > TOUCH_SHEAR
+        return shear or (tcp[2] - target[2]) > TOUCH_LAG
+
+    # --- one 10 Hz decision ------------------------------------------------------------------------
+    def act(self, obs) -> np.ndarray:
+        prm = self.params
+        tcp = self.world.tcp_pose()[0]
+        target, target_rot = commanded_pose(self.world)
+        press = None  # N to press down with, where in contact
+        if self.phase == "approach":
+            waypoint, speed = self.goal + [0, 0, ABOVE], prm.approach_speed
+            if np.linalg.norm(tcp - waypoint) < 1 * MM:
+                self.phase = "descend"
+            if self._touching(tcp, target):  # a big error in height: touched on the way
+                self._start_search(tcp)
+        if self.phase == "descend":
+            waypoint, speed = np.array([*self.goal[:2], tcp[2] - 0.01]), prm.contact_speed
+            if self._touching(tcp, target):
+                self._start_search(tcp)
+            elif not self.touch and tcp[2] < self.goal[2] + 1 * MM:
+                self.phase = "push"  # no feel: lower onto the guess and push
+        if self.phase == "search":
+            waypoint, speed, press = self._search_step(tcp)
+        if self.phase == "lift":
+            waypoint, speed = np.array([*tcp[:2], self.lift_to]), prm.contact_speed
+            if tcp[2] >= self.lift_to - 0.3 * MM:
+                self.phase, self.caught = "search", 0
+        if self.phase == "insert":
+            waypoint, speed, press = self._insert_step(tcp)
+        if self.phase == "push":
+            waypoint, speed, press = np.array([*self.goal[:2], tcp[2]]), prm.contact_speed, PUSH_FORCE
+
+        delta = step_toward(target, waypoint, speed)
+        if press is not None:  # force by lag: the impedance arm presses with stiffness x lead
+            delta[2] = (tcp[2] - press / STIFFNESS_POS) - target[2]
+
+        delta = perturb_direction(delta, self.rng, prm.perturb_deg)
+        turn = matrix_to_rotvec(self.goal_rot @ target_rot.T)
+        angle = np.linalg.norm(turn)
+        if angle > ROT_STEP:
+            turn *= ROT_STEP / angle
+        return np.concatenate([delta, turn, [1.0]])
+
+    def _start_search(self, tcp) -> None:
+        self.phase = "search"
+        self.touch_z = tcp[2]
+        self.spiral = Spiral(tcp[:2].copy(), SEARCH_RADIUS)
+        self.main = None  # the big spiral, kept while feeling around a catch
+        self.caught = 0
+
+    def _search_step(self, tcp):
+        """Slide along the spiral, pressing lightly; a drop starts the insertion, a catch a push."""
+        if tcp[2] < self.touch_z - DROP:
+            self._start_insert(tcp, 0.0, hooked=False)
+            return self._insert_step(tcp)
+        point = self.spiral.point(self.pitch)
+        if np.linalg.norm(tcp[:2] - point) < ON_TRACK:
+            self.caught = 0
+            if not self.spiral.advance(self.search_speed / CONTROL_HZ, self.pitch):  # this spiral is used up
+                self.spiral, self.main = self.main or Spiral(self.spiral.centre, SEARCH_RADIUS), None
+            point = self.spiral.point(self.pitch)
+        else:
+            self.caught += 1
+        dipped = tcp[2] < self.touch_z - DIP  # a pin tip partly in a hole
+        if self.caught >= CAUGHT_STEPS or dipped:
+            # Dipped and held back: a pin tip hooked on the far wall of its hole, so ease back off that wall
+            # and push. Dipped: stop dragging sideways (a pin scraping a wall as it drops in digs into it)
+            # and push. Held back on the face: a push and a lift free it.
+            away = (point - tcp[:2]) / max(np.linalg.norm(point - tcp[:2]), 1e-9)
+            back = BACK_OFF * away if dipped and self.caught >= CAUGHT_STEPS else 0.0
+            self._start_insert(tcp, -back, hooked=dipped)
+            return self._insert_step(tcp)
+        return np.array([*point, tcp[2]]), self.search_speed, self.search_force
+
+    def _start_insert(self, tcp, nudge, hooked: bool) -> None:
+        self.phase, self.stall, self.best_z, self.hooked = "insert", 0, tcp[2], hooked
+        self.nudge = np.zeros(2) + nudge  # a sideways step that fades out: then the hole's walls guide the pins
+
+    def _insert_step(self, tcp):
+        """Push straight down; going no deeper for a while means a false drop or a catch that did not go in."""
+        if tcp[2] < self.best_z - 0.2 * MM:
+            self.best_z, self.stall = tcp[2], 0
+        else:
+            self.stall += 1
+        if self.stall > STALL_STEPS:
+            self.caught = 0
+            if self.hooked and self.main is None:  # a hole within a millimetre or two: feel around it first
+                self.phase, self.main, self.spiral = "search", self.spiral, Spiral(tcp[:2].copy(), LOCAL_RADIUS)
+            else:  # lift clear and search on past the false spot
+                self.phase, self.lift_to = "lift", self.touch_z + LIFT
+                self.spiral.theta += SKIP / max(np.linalg.norm(tcp[:2] - self.spiral.centre), self.pitch)
+        xy, self.nudge = tcp[:2] + self.nudge, self.nudge / 2
+        return np.array([*xy, tcp[2]]), self.params.contact_speed, PUSH_FORCE
+
+
+class Spiral:
+    """An Archimedean spiral r = pitch * theta / 2 pi around `centre`, walked out to `radius`."""
+
+    def __init__(self, centre: np.ndarray, radius: float):
+        self.centre, self.radius, self.theta = centre, radius, 0.0
+
+    def point(self, pitch: float) -> np.ndarray:
+        return self.centre + spiral_point(self.theta, pitch)
+
+    def advance(self, distance: float, pitch: float) -> bool:
+        """Walk `distance` further along; False once past the radius."""
+        r = pitch * self.theta / (2 * np.pi)
+        self.theta += distance / max(r, pitch)
+        return r <= self.radius

@@ -20,8 +20,12 @@ from schema import TASKS
 from sim.env import make_env
 from sim.experts import make_expert
 
-PRESSED_N = 0.5  # N of contact normal force between the held object and the world that counts as pressed
+PRESSED_N = 2.0  # N of contact normal force between the held object and the world: pressed (a graze is free)
 HELD_OUT = 1 / 3  # this fraction of the episodes (the last ones) is the test set
+# BASELINE: the median of the first 5 readings of the first control step, not of the reset observation. The
+# reset snapshot feeds the skin model one copy of the pad contacts, a control step two or three copies per
+# 10 ms interval at a half or a third of the force, and the model is not linear in that split: holding still,
+# the same grasp reads ~285 uT (two copies) or ~425 uT (three) away from the reset reading.
 
 
 def held_body(task) -> int:
@@ -50,7 +54,7 @@ def record(task: str, episodes: int, seed: int) -> list[dict]:
         expert = make_expert(env, seed=seed + i)
         expert.reset(obs, info)
         body = held_body(env.task)
-        baseline = np.median(obs["skin"][:5], axis=0)
+        baseline = None
         rows = {"skin": [], "proprio": [], "pressed": [], "phase": []}
         done = False
         while not done:
@@ -58,6 +62,8 @@ def record(task: str, episodes: int, seed: int) -> list[dict]:
             phase = expert.phase
             obs, _, terminated, truncated, step_info = env.step(action)
             done = terminated or truncated
+            if baseline is None:  # see BASELINE
+                baseline = np.median(obs["skin"][:5], axis=0)
             rows["skin"].append(obs["skin"].mean(0) - baseline)
             rows["proprio"].append(obs["proprio"])
             rows["pressed"].append(pressed(env.world, body))

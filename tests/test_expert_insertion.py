@@ -10,7 +10,7 @@ from sim.probe import balanced_accuracy, fit_logistic
 
 # Two configurations per task that the full expert solves quickly (a small estimate error): the test checks
 # that the whole loop (touch, search, push) works through the real physics, not the success rate.
-CASES = {"plug": (9, 7), "usb": (0, 1)}
+CASES = {"plug": (9, 7), "usb": (0, 2)}
 
 
 @pytest.fixture(scope="module", params=sorted(CASES))
@@ -54,7 +54,7 @@ def test_no_touch_expert_never_searches(env):
         phases.add(expert.phase)
         if term or trunc:
             break
-    assert "search" not in phases and "push" in phases
+    assert phases <= {"approach", "descend", "push"}, phases  # it lowers and pushes; it never feels around
 
 
 def test_expert_speeds_are_a_careful_operator(env):

@@ -43,8 +43,8 @@ class Env:
         if variation is not None and variation not in self.task.variations:
             allowed = ", ".join(self.task.variations) or "none"
             raise ValueError(f"unknown variation {variation!r} for task {self.task.name!r}; allowed: {allowed}")
-        if camera_hz <= 0:
-            raise ValueError(f"camera_hz must be a positive multiple of 10, got {camera_hz}")
+        if camera_hz < 0:
+            raise ValueError(f"camera_hz must be 0 (no images) or a positive multiple of 10, got {camera_hz}")
         self.variation = variation
         self.skin_instance = skin_instance
         self.world = Workcell(sensors=self.sensors, camera_hz=camera_hz, seed=seed)
@@ -84,7 +84,7 @@ class Env:
         self.world.close()
 
     def _observe(self, samples) -> dict[str, np.ndarray]:
-        obs = {cam: samples.images[cam] for cam in CAMERAS}
+        obs = {cam: samples.images[cam] for cam in CAMERAS if cam in samples.images}  # none at camera_hz=0
         obs["proprio"] = self.world.proprio()
         if "skin" in self.sensors:
             obs["skin"] = self._read_skin(samples)

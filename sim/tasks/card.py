@@ -25,12 +25,15 @@ TOP, FLOOR = 40 * MM, 24 * MM  # reader top; slot floor (16 mm deep)
 IN_SLOT_DEPTH = 6 * MM  # bottom edge at least this far below the top counts as in the slot
 SWIPE = 25 * MM  # the card centre must pass from -SWIPE to +SWIPE (or back) along the slot in one stretch
 
-# colour, collision thickness, seen thickness, embossed digits on the skin side, mass (kg)
+# colour, collision thickness, seen thickness, embossed digits on the skin side, mass (kg).
+# The masses are ~6x a real card's 5 g: pinched between 30 g fingertips and pressed on the slot floor at the
+# arm's ~12 N, a 5 g card sinks 0.35-0.9 mm into the floor (the solver's mass ratio), 15 g 0.12-0.2 mm,
+# 25 g 0.07-0.12 mm, 50 g 0.04 mm (measured at 960 Hz); 30 g stays well inside the 0.5 mm penetration bound.
 CARDS = {
-    None: dict(rgba=(0.1, 0.25, 0.6, 1.0), core=3.0 * MM, seen=0.76 * MM, embossed=False, mass=0.005),
-    "color": dict(rgba=(0.75, 0.12, 0.12, 1.0), core=3.0 * MM, seen=0.76 * MM, embossed=False, mass=0.005),
-    "embossed": dict(rgba=(0.72, 0.72, 0.75, 1.0), core=3.0 * MM, seen=0.76 * MM, embossed=True, mass=0.006),
-    "thin": dict(rgba=(0.95, 0.8, 0.1, 1.0), core=2.0 * MM, seen=0.25 * MM, embossed=False, mass=0.001),
+    None: dict(rgba=(0.1, 0.25, 0.6, 1.0), core=3.0 * MM, seen=0.76 * MM, embossed=False, mass=0.030),
+    "color": dict(rgba=(0.75, 0.12, 0.12, 1.0), core=3.0 * MM, seen=0.76 * MM, embossed=False, mass=0.030),
+    "embossed": dict(rgba=(0.72, 0.72, 0.75, 1.0), core=3.0 * MM, seen=0.76 * MM, embossed=True, mass=0.032),
+    "thin": dict(rgba=(0.95, 0.8, 0.1, 1.0), core=2.0 * MM, seen=0.25 * MM, embossed=False, mass=0.025),
 }
 
 

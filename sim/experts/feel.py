@@ -1,0 +1,43 @@
+"""What the card and book experts feel: the pad's contact forces against a baseline, the arm's lag, the TCP yaw.
+
+A teleoperator knows their own command, so the lag of the actual TCP behind the controller's target is fair
+feedback: the impedance arm presses with stiffness x lag (sim/world.py), so a blocked move shows as lag.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+
+@dataclass(frozen=True)
+class PadReading:
+    normal: float  # N, summed over the left pad's contacts
+    shear: np.ndarray  # (2,) N, summed friction force in pad x, y
+    cop_x: float  # mm, centre of pressure along pad x (= -TCP x: along a card's long edge)
+
+
+def read_pad(rows: np.ndarray) -> PadReading:
+    """Summary of world.pad_contacts() rows [x_mm, y_mm, normal_N, shear_x_N, shear_y_N]."""
+    if len(rows) == 0:
+        return PadReading(0.0, np.zeros(2), 0.0)
+    normal = float(rows[:, 2].sum())
+    cop = float((rows[:, 0] * rows[:, 2]).sum() / normal) if normal > 1e-9 else 0.0
+    return PadReading(normal, rows[:, 3:5].sum(0), cop)
+
+
+def lag(world) -> np.ndarray:
+    """Controller target minus actual TCP position (m): what a blocked or pressing move builds up."""
+    return world._target_pos - world.tcp_pose()[0]
+
+
+def tcp_yaw(world) -> float:
+    """Heading of the TCP x axis in the world xy plane (rad)."""
+    from sim.world import quat_to_matrix
+
+    r = quat_to_matrix(world.tcp_pose()[1])
+    return float(np.arctan2(r[1, 0], r[0, 0]))
+
+
+def wrap(angle: float) -> float:
+    return float((angle + np.pi) % (2 * np.pi) - np.pi)

@@ -60,6 +60,7 @@ class CardExpert:
         self.base = None  # pad baseline, taken when the approach ends (it removes the locked-in shear)
         self.sweep_i, self.offset = 0, 0.0
         self.z_touch = self.z_swipe = None
+        self.plan = None  # without touch: where the operator believes the hand is (open loop)
 
     def _set_yaw(self, yaw: float) -> None:
         self.yaw = yaw
@@ -77,6 +78,10 @@ class CardExpert:
         tcp = w.tcp_pose()[0]
         target = w._target_pos
         move, turn = np.zeros(3), 0.0
+        if self.plan is None or self.touch:
+            self.plan = tcp.copy()
+        here = self.plan
+        base = target if self.touch else self.plan  # where the next step starts from
         if self.phase == "approach":
             move = self._toward(target, self.point(START, self.edge_top + HOVER), self.params.approach_speed)
             turn = self._turn(w)
@@ -84,13 +89,14 @@ class CardExpert:
                 self.base = read_pad(w.pad_contacts())
                 self.phase = "descend"
         elif self.phase == "descend":
-            move, turn = self._descend(w, tcp, target), self._turn(w)
+            move, turn = self._descend(w, here, base), self._turn(w)
         elif self.phase == "search":
             move = self._search(w, tcp, target)
         elif self.phase == "insert":
             move = self._insert(w, tcp, target)
         elif self.phase in ("swipe", "return"):
-            move, turn = self._swipe(w, tcp, target), self._align(w)
+            move, turn = self._swipe(w, here, base), self._align(w)
+        self.plan = self.plan + move
         action = np.zeros(7)
         action[:3], action[5], action[6] = move, turn, 1.0
         return action
@@ -146,8 +152,9 @@ class CardExpert:
         return move
 
     def _insert(self, w, tcp, target) -> np.ndarray:
-        """Down into the slot until the edge touches its floor."""
-        if -lag(w)[2] > TOUCH_LAG or tcp[2] < self.z_touch - (TOP - FLOOR) - 2 * MM:
+        """Down into the slot until the edge touches its floor (a snag on the way down is pushed through)."""
+        deep = tcp[2] < self.z_touch - (TOP - FLOOR) / 2
+        if (deep and -lag(w)[2] > TOUCH_LAG) or tcp[2] < self.z_touch - (TOP - FLOOR) - 2 * MM:
             self.z_swipe = tcp[2] + FLOOR_CLEARANCE
             self.phase = "swipe"
             return np.zeros(3)

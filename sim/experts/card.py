@@ -28,7 +28,10 @@ TOUCH_LAG = 0.6 * MM  # the arm held back this far from its target: blocked
 PRESS = 0.8 * MM  # lead of the target below the TCP while sliding on the wall top (~6 N at 8000 N/m)
 DROPPED = 0.7 * MM  # below the touch height: the edge is inside the slot
 SWEEP = (8 * MM, -8 * MM)  # sideways offsets visited in turn: over 3 sigma of the perception error
+CAUGHT = 0.3 * MM  # sideways lag while sweeping: the edge is caught (pulling on would wedge it by friction)
 SWEEP_SPEED = 0.005  # m/s along the wall top: the 2 mm of free width pass in 0.4 s, the edge drops in 0.1 s
+STALL = 5  # control steps blocked without sinking: resting on the floor
+SNAG_DEPTH = 4 * MM  # snags at the slot's mouth were felt within ~1 mm of the touch height
 FLOOR_CLEARANCE = 2.5 * MM  # swipe this far above the felt floor
 SWIPE_SPEED = 0.015  # m/s
 YIELD = 0.1 * MM  # sideways lag tolerated before the expert gives way to a wall
@@ -58,7 +61,7 @@ class CardExpert:
         self.edge_top = self.centre[2] + TOP + EDGE  # TCP height where the edge meets the estimated top
         self.phase = "approach"
         self.base = None  # pad baseline, taken when the approach ends (it removes the locked-in shear)
-        self.sweep_i, self.offset = 0, 0.0
+        self.sweep_i, self.offset, self.stalled = 0, 0.0, 0
         self.z_touch = self.z_swipe = None
         self.plan = None  # without touch: where the operator believes the hand is (open loop)
 
@@ -148,13 +151,23 @@ class CardExpert:
         if abs(goal_offset - here) < 0.05 * MM:
             self.sweep_i += 1
         move = self._toward(np.zeros(3), self.side * step, SWEEP_SPEED)
+        sideways = float(lag(w) @ self.side)
+        if abs(sideways) > CAUGHT:  # the edge has caught in the slot's mouth: stop pulling, let it drop in
+            move = -self.side * sideways
         move[2] = (tcp[2] - PRESS) - target[2]  # hold a light press on the wall top
         return move
 
     def _insert(self, w, tcp, target) -> np.ndarray:
-        """Down into the slot until the edge touches its floor (a snag on the way down is pushed through)."""
-        deep = tcp[2] < self.z_touch - (TOP - FLOOR) / 2
-        if (deep and -lag(w)[2] > TOUCH_LAG) or tcp[2] < self.z_touch - (TOP - FLOOR) - 2 * MM:
+        """Down into the slot until the edge touches its floor (a snag near the mouth is pushed through).
+
+        Blocked well below the estimated top it is the floor; blocked for STALL steps lower than a snag can be,
+        it is the floor too (the touch that started the search may itself have been inside the slot).
+        """
+        blocked = -lag(w)[2] > TOUCH_LAG
+        self.stalled = self.stalled + 1 if blocked else 0
+        deep = tcp[2] < min(self.z_touch, self.edge_top) - (TOP - FLOOR) / 2
+        settled = self.stalled >= STALL and tcp[2] < self.z_touch - SNAG_DEPTH
+        if (blocked and deep) or settled or tcp[2] < self.z_touch - (TOP - FLOOR) - 2 * MM:
             self.z_swipe = tcp[2] + FLOOR_CLEARANCE
             self.phase = "swipe"
             return np.zeros(3)

@@ -36,7 +36,7 @@ def test_card_expert_swipes_held_out_readers(card_env, index, felt_for_slot):
     # 7: this seed's estimate drops the card straight into the slot; 8: it lands on a wall top, and the
     # sideways sweep under a light press finds the slot
     expected = ["approach", "descend", "search", "insert", "swipe"] if felt_for_slot else \
-        ["approach", "descend", "swipe"]
+        ["approach", "descend", "insert", "swipe"]
     assert phases[:len(expected)] == expected
 
 

@@ -1,7 +1,7 @@
 """The card-swiping expert: approach the reader, touch down, find the slot by feel, touch its floor, swipe.
 
 The slot leaves 1 mm a side and the reader's pose is seen to a few millimetres (yaw to ~1 deg), so the card
-edge usually lands on a wall top first. With touch, the expert lowers only the card's last ~23 mm over the
+edge usually lands on a wall top first. With touch, the expert lowers only the card's last ~18 mm over the
 slot's open end (yaw-tolerant), feels the landing (pad shear, the arm's lag), slides sideways along the wall
 top under a light press until the edge drops in, touches the slot floor, and swipes through the read head a
 little above the floor: it gives way sideways when a wall pushes back and turns the hand against the yaw
@@ -20,20 +20,20 @@ from sim.tasks.geom import MM
 EDGE = CARD[1] - GRIP_BELOW_TOP  # the card's bottom edge below the TCP (nominal grasp)
 HOVER = 15 * MM  # approach height of the edge over the estimated reader top
 SLOW_FROM = 6 * MM  # slow down this far above the estimated top
-# Card centre along the slot where the swipe starts and ends. At the start only the card's last ~23 mm hang over
-# the slot's open end, so the edge drops in even 5 deg off in yaw; the walls then align it as it slides in.
-START, END = -75 * MM, SWIPE + 20 * MM
+# Card centre along the slot where the swipe starts and ends. At the start only the card's last ~18 mm hang over
+# the slot's open end, so the edge drops in even 2-3 deg off in yaw; the walls then align it as it slides in.
+START, END = -80 * MM, SWIPE + 20 * MM
 TOUCH_SHEAR = 1.0  # N of pad shear change that means the card touched something
 TOUCH_LAG = 0.6 * MM  # the arm held back this far from its target: blocked
 PRESS = 0.8 * MM  # lead of the target below the TCP while sliding on the wall top (~6 N at 8000 N/m)
 DROPPED = 0.7 * MM  # below the touch height: the edge is inside the slot
 SWEEP = (8 * MM, -8 * MM)  # sideways offsets visited in turn: over 3 sigma of the perception error
 CAUGHT = 0.3 * MM  # sideways lag while sweeping: the edge is caught (pulling on would wedge it by friction)
-SWEEP_SPEED = 0.005  # m/s along the wall top: the 2 mm of free width pass in 0.4 s, the edge drops in 0.1 s
+SWEEP_SPEED = 0.003  # m/s along the wall top: a 2 deg yaw error leaves ~1.3 mm of free width, passed in 0.4 s
 STALL = 5  # control steps blocked without sinking: resting on the floor
 SNAG_DEPTH = 4 * MM  # snags at the slot's mouth were felt within ~1 mm of the touch height
 FLOOR_CLEARANCE = 2.5 * MM  # swipe this far above the felt floor
-SWIPE_SPEED = 0.015  # m/s
+SWIPE_SPEED = 0.02  # m/s
 YIELD = 0.1 * MM  # sideways lag tolerated before the expert gives way to a wall
 # A card turned against the walls presses them at its two ends: a yaw moment that moves the pad's centre of
 # pressure along the card (measured: -5 mm at +1.2 deg, -9.9 mm, the pad's edge, once the card turns in the
@@ -119,6 +119,7 @@ class CardExpert:
         return shear > TOUCH_SHEAR or -lag(w)[2] > TOUCH_LAG
 
     def _descend(self, w, tcp, target) -> np.ndarray:
+        """Down over the swipe start, slowing near the estimated top, until the card touches something."""
         if not self.touch:  # straight to the estimated depth, then along the estimate
             depth = self.edge_top - (TOP - FLOOR - FLOOR_CLEARANCE)
             goal = self.point(START, depth)
@@ -127,10 +128,8 @@ class CardExpert:
             return self._toward(target, goal, self.params.contact_speed)
         if self._touched(w):
             self.z_touch = tcp[2]
-            in_slot = tcp[2] < self.edge_top - (TOP - FLOOR) / 2  # touched the floor, not a wall top
-            self.phase = "swipe" if in_slot else "search"
-            if in_slot:
-                self.z_swipe = tcp[2] + FLOOR_CLEARANCE
+            in_slot = tcp[2] < self.edge_top - (TOP - FLOOR) / 2  # went in: a snag or the floor, not a wall top
+            self.phase = "insert" if in_slot else "search"
             return np.zeros(3)
         fast = tcp[2] > self.edge_top + SLOW_FROM
         speed = self.params.approach_speed if fast else self.params.contact_speed
@@ -146,9 +145,9 @@ class CardExpert:
             self.phase = "done"
             return np.zeros(3)
         goal_offset = SWEEP[self.sweep_i]
-        here = float((target - self.centre) @ self.side)
-        step = float(np.clip(goal_offset - here, -SWEEP_SPEED / 10, SWEEP_SPEED / 10))
-        if abs(goal_offset - here) < 0.05 * MM:
+        now = float((target - self.centre) @ self.side)
+        step = float(np.clip(goal_offset - now, -SWEEP_SPEED / 10, SWEEP_SPEED / 10))
+        if abs(goal_offset - now) < 0.05 * MM:
             self.sweep_i += 1
         move = self._toward(np.zeros(3), self.side * step, SWEEP_SPEED)
         sideways = float(lag(w) @ self.side)
@@ -158,18 +157,22 @@ class CardExpert:
         return move
 
     def _insert(self, w, tcp, target) -> np.ndarray:
-        """Down into the slot until the edge touches its floor (a snag near the mouth is pushed through).
+        """Down into the slot until the edge rests on its floor; a snag at the mouth sends it back to the sweep.
 
-        Blocked well below the estimated top it is the floor; blocked for STALL steps lower than a snag can be,
-        it is the floor too (the touch that started the search may itself have been inside the slot).
+        Blocked half a slot depth below the touch, or resting STALL steps low enough to be the floor (below
+        the estimated top by half the slot depth, or clearly below a touch that was itself in the slot), it
+        is the floor; resting higher, the edge has caught on the mouth.
         """
         blocked = -lag(w)[2] > TOUCH_LAG
         self.stalled = self.stalled + 1 if blocked else 0
-        deep = tcp[2] < min(self.z_touch, self.edge_top) - (TOP - FLOOR) / 2
-        settled = self.stalled >= STALL and tcp[2] < self.z_touch - SNAG_DEPTH
-        if (blocked and deep) or settled or tcp[2] < self.z_touch - (TOP - FLOOR) - 2 * MM:
+        half = (TOP - FLOOR) / 2
+        low = tcp[2] < self.edge_top - half or tcp[2] < self.z_touch - SNAG_DEPTH
+        if (blocked and tcp[2] < self.z_touch - half) or (self.stalled >= STALL and low):
             self.z_swipe = tcp[2] + FLOOR_CLEARANCE
             self.phase = "swipe"
+            return np.zeros(3)
+        if self.stalled >= STALL:
+            self.z_touch, self.stalled, self.phase = tcp[2], 0, "search"
             return np.zeros(3)
         goal = tcp.copy()
         goal[2] = self.z_touch - (TOP - FLOOR) - 3 * MM

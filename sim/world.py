@@ -56,6 +56,10 @@ RESET_TCP = ((TASK_CENTRE[0], TASK_CENTRE[1], 0.20), (1.0, 0.0, 0.0, 0.0))  # po
 
 STEPS_PER_CONTROL = PHYSICS_HZ // CONTROL_HZ  # 24
 SKIN_WINDOW = window(SKIN_HZ)  # 10 skin intervals per control step
+# Each skin sample reads the contacts at the last physics step of its 10 ms interval, as a
+# magnetometer conversion samples the field; the skin model is nonlinear, so contact lists of
+# several steps cannot be averaged. Physics step i (1-based in a control step) -> interval k.
+SKIN_SAMPLE_STEPS = {((k + 1) * PHYSICS_HZ) // SKIN_HZ: k for k in range(SKIN_WINDOW)}
 DT = 1.0 / PHYSICS_HZ  # s, one physics step: contacts, callbacks
 DT_SUB = DT / SUBSTEPS  # s, one engine step: the controller updates its torques every engine step
 STIFFNESS = np.array([STIFFNESS_POS] * 3 + [STIFFNESS_ROT] * 3)
@@ -350,28 +354,21 @@ class Workcell:
 
         frames = {name: [] for name in self.image_streams} if self.camera_window else {}
         frame_steps = {(k + 1) * STEPS_PER_CONTROL // self.camera_window for k in range(self.camera_window)}
-        per_interval = [[] for _ in range(SKIN_WINDOW)]
+        contacts = [None] * SKIN_WINDOW
         pad_rot = np.zeros((SKIN_WINDOW, 3, 3))
         t0 = self.time
         for i in range(1, STEPS_PER_CONTROL + 1):
             self._physics_step()
-            tic = time.perf_counter()
-            k = (i * SKIN_HZ + PHYSICS_HZ - 1) // PHYSICS_HZ - 1  # the skin interval this step ends in
-            origin, rot = self.pad_pose()
-            points = p.getContactPoints(bodyA=self.body, linkIndexA=self.pad_link, physicsClientId=self.client)
-            per_interval[k].append(contact_rows(points, origin, rot))
-            pad_rot[k] = rot  # the last step of an interval leaves its pose
-            self.timers["contacts"] += time.perf_counter() - tic
+            if i in SKIN_SAMPLE_STEPS:
+                tic = time.perf_counter()
+                k = SKIN_SAMPLE_STEPS[i]
+                contacts[k], pad_rot[k] = self.pad_contacts(), self.pad_pose()[1]
+                self.timers["contacts"] += time.perf_counter() - tic
             if i in frame_steps:
                 tic = time.perf_counter()
                 for cam in frames:
                     frames[cam].append(self.render(cam))
                 self.timers["render"] += time.perf_counter() - tic
-        contacts = []
-        for rows in per_interval:
-            merged = np.concatenate(rows)
-            merged[:, 2:] /= len(rows)  # an average over the interval's physics steps
-            contacts.append(merged)
         return StepSamples({cam: np.stack(f) for cam, f in frames.items()}, contacts, pad_rot,
                            t0 + np.arange(1, SKIN_WINDOW + 1) / SKIN_HZ)
 

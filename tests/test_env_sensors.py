@@ -40,3 +40,14 @@ def test_skin_stream_at_100_hz_is_deterministic_and_feels_the_grasp():
 
     empty = SkinModel(instance=0, noise=False).read(np.zeros((0, 5)))
     assert np.abs(a[0]["skin"][-1] - empty).max() > 50.0
+
+
+def test_holding_still_keeps_the_skin_at_its_reset_reading():
+    """Every 10 ms sample reads one instant's contacts, so a still grasp reads as the reset snapshot
+    (up to noise) whatever number of physics steps its interval spans."""
+    env = make_env("plug", sensors=("skin",), camera_hz=0)
+    obs, _ = env.reset(seed=3)
+    rest = obs["skin"][-1]
+    for _ in range(3):
+        obs = env.step(np.array([0, 0, 0, 0, 0, 0, 1.0]))[0]
+        assert np.abs(obs["skin"] - rest).max() < 25.0  # noise is 1.5 / 2.5 uT rms; contacts change 100s

@@ -162,7 +162,7 @@ def press_finger(client: int, pos, friction: float = 1.6):
 def pivot_trial(press: float, drag: float, variation=None) -> dict:
     """Press the red book's top 12 mm behind its spine with `press` N, drag it `drag` m towards the robot at
     2 cm/s, lift the finger; tilts and how far the bottom front edge moved."""
-    from sim.tasks.book import BOOK_DEPTH, BOOK_FRONT, BookTask, HEIGHT, tilt, world_corners
+    from sim.tasks.book import BOOK_FRONT, BookTask, tilt, world_corners
     task = BookTask()
     client, _ = physics()
     scene = task.spawn(client, task.held_out_configs()[0], variation)

@@ -122,7 +122,13 @@ def main(
         sensor_names = schema.parse_sensors(sensors)
     except ValueError as e:
         raise typer.BadParameter(str(e), param_hint="--sensors")
+    from sim.experts import expert_class
     from sim.tasks import TASKS
+
+    try:
+        expert_class(task)
+    except ValueError as e:
+        raise typer.BadParameter(str(e), param_hint="--task")
 
     if variation is not None and variation not in TASKS[task].variations:
         raise typer.BadParameter(f"unknown variation {variation!r} for {task}; allowed: {', '.join(TASKS[task].variations)}",

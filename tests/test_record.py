@@ -39,7 +39,8 @@ def plug_store(tmp_path_factory):
     return out
 
 
-@pytest.mark.parametrize("task", ["usb", "card", "book"])
+@pytest.mark.parametrize("task", ["usb", "card", pytest.param("book", marks=pytest.mark.xfail(
+    strict=True, reason="no book expert yet (issue 5): record.py refuses the task"))])
 def test_each_task_records_and_round_trips(tmp_path, task):
     out = tmp_path / f"{task}.zarr"
     result = rec("--task", task, "--episodes", 1, "--quick", "--out", out)

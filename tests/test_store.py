@@ -143,15 +143,16 @@ WRITER = textwrap.dedent("""
 
 def test_sigkill_mid_append_keeps_completed_episodes(tmp_path):
     """Kill a writer at several moments; each time every committed episode must read back exactly."""
-    for trial, delay in enumerate((1.5, 2.2, 2.9)):
+    for trial, delay in enumerate((0.05, 0.3, 0.7)):
         path = tmp_path / f"k{trial}.zarr"
         proc = subprocess.Popen([sys.executable, "-c", WRITER.format(root=str(ROOT), path=str(path))],
                                 stdout=subprocess.PIPE, text=True)
+        proc.stdout.readline()  # the first episode is committed; the kill lands somewhere later
         time.sleep(delay)
         os.kill(proc.pid, signal.SIGKILL)
         proc.wait()
         store = EpisodeStore.open(path)
-        assert len(store) >= 1, "writer made no progress before the kill; raise the delay"
+        assert len(store) >= 1
         for i in range(len(store)):
             got = store.episode(i)
             for key, value in fake_episode(store.key_spec, 40, seed=i).items():

@@ -59,6 +59,10 @@ GRIPPER_MASS = 0.542  # kg (body)
 FINGER_MASS = 0.03  # kg each (ours)
 GRIPPER_BODY = (0.07, 0.13, 0.10)  # m: x, y extent and height of the body below the flange
 FINGER_PLATE = 0.008  # m, rigid finger thickness behind the tip
+# The tips stand this far below the plates' bottom ends, as a real pad wraps the finger's end: pressing down
+# with the fingertips (the book task) then loads the tips (friction TIP_FRICTION, and the skin feels it),
+# not the hard plates (default friction 0.5: the finger slid off a pressed book within a few degrees).
+TIP_PROUD = 0.001  # m
 # Fingertip shapes: (width along pad x, height along pad y, silicone/gel thickness), metres.
 # The AnySkin sensing area is 20 x 20 mm; a DIGIT gel is about 20 x 30 mm.
 TIPS = {"skin": (0.020, 0.020, 0.0025), "digit": (0.020, 0.030, 0.003)}
@@ -141,7 +145,7 @@ def _finger_link(name, side, tip) -> str:
     """Rigid finger plate behind the tip, from the tip's top edge up to the gripper body."""
     w, h, t = tip
     body_bottom = GRIPPER_BODY[2] - TCP_OFFSET  # TCP z of the body's underside (negative)
-    top, bottom = body_bottom, h / 2
+    top, bottom = body_bottom, h / 2 - TIP_PROUD
     y = side * (t + FINGER_PLATE / 2)
     shape = ("box", (w, FINGER_PLATE, bottom - top), (0, y, (top + bottom) / 2), (0, 0, 0))
     return _link(name, FINGER_MASS, shape[2], 1e-5, [shape], GRIPPER_COLOUR)

@@ -4,7 +4,11 @@ The rack stands at a fixed pose with the spines facing the robot (-x). A book co
 edge and dragging it towards the robot: it pivots about its bottom front edge (a 4 mm lip stops it sliding),
 then it is grasped across its thickness (world y) and pulled out. Too little press and the finger slips and the
 book falls back; too much pull and it tips past its balance point and topples out.
-Books stand 1 mm apart: touching neighbours cost 3x the solver time and add nothing (REFERENCE 4).
+The books stand touching, squeezed by a sliding bookend that a force-limited motor pushes with PRELOAD N
+(as a real shelf's books squeeze each other): the neighbours' friction is what holds a tilted book where it
+was left. Without it a tilted book has no resting angle: released it falls back below ~30-34 deg and
+topples past ~34-36 deg, and no press-pivot-grasp sequence can work (measured). Touching books cost ~3x the
+solver time of 1 mm gaps (REFERENCE 4).
 Frictions are PyBullet's products of the two bodies' coefficients: book 0.63 gives book-book 0.4, the rack 0.8
 gives book-floor 0.5, as measured stable; a fingertip of friction f grips a book with 0.63 f.
 """
@@ -28,8 +32,9 @@ HEIGHT = (205, 190, 225, 200, 180, 215, 195, 210, 185, 220, 200)  # mm
 COLOURS = ((0.8, 0.1, 0.1), (0.1, 0.15, 0.45), (0.1, 0.4, 0.2), (0.85, 0.7, 0.2), (0.45, 0.3, 0.15),
            (0.1, 0.5, 0.55), (0.4, 0.2, 0.5), (0.5, 0.5, 0.5), (0.95, 0.5, 0.1), (0.45, 0.45, 0.1),
            (0.9, 0.6, 0.7))
-BOOK_MASS, BOOK_FRICTION, RACK_FRICTION = 0.4, 0.63, 0.8
-GAP = 1 * MM
+BOOK_MASS, BOOK_FRICTION, RACK_FRICTION = 0.4, 0.63, 0.16
+GAP = 1 * MM  # room left at the rack ends for the sliding bookend to take up
+PRELOAD = 2.0  # N the sliding bookend squeezes the row with
 RACK_FRONT, RACK_BACK, BASE = 0.43, 0.595, 12 * MM  # x of the rack's front and back edges; base board height
 LIP = (8 * MM, 4 * MM)  # front lip depth, height
 BOOK_FRONT = RACK_FRONT + LIP[0] + GAP
@@ -91,6 +96,8 @@ class RackScene:
     target: int = TARGET
     neighbour_toppled: bool = False
 
+    bookend: int = -1
+
     def track(self) -> None:
         self.neighbour_toppled |= any(tilt(self.client, b) > NEIGHBOUR_TOPPLED_DEG
                                       for k, b in self.books.items() if k != self.target)
@@ -126,19 +133,41 @@ def tilt(client: int, body: int) -> float:
 def spawn_rack(client: int, books: list[int]) -> RackScene:
     length = rack_length(len(books))
     rack = compound_body(client, rack_boxes(length), (0.0, 0.0, 0.0), friction=RACK_FRICTION)
-    bodies, y = {}, -length / 2 + GAP
+    bodies, y = {}, -length / 2
     for b in books:
         t = THICK[b] * MM
         centre = (BOOK_FRONT + BOOK_DEPTH / 2, y + t / 2, BASE + HEIGHT[b] * MM / 2 + 0.2 * MM)
         bodies[b] = compound_body(client, book_boxes(b), centre, mass=BOOK_MASS, friction=BOOK_FRICTION)
-        y += t + GAP
-    return RackScene(client, rack, bodies)
+        y += t
+    return RackScene(client, rack, bodies, bookend=spawn_bookend(client, y, length))
+
+
+def spawn_bookend(client: int, y_free: float, length: float) -> int:
+    """A bookend plate on a prismatic joint along y, its face at y_free, pushed towards -y with PRELOAD N.
+
+    It floats 1 mm over the rack floor so that the whole preload reaches the books (floor friction would
+    eat ~2 N per sliding book, which is why the books start touching).
+    """
+    half = (BOOK_DEPTH / 2, END / 2, 60 * MM)
+    col = p.createCollisionShape(p.GEOM_BOX, halfExtents=half, physicsClientId=client)
+    vis = p.createVisualShape(p.GEOM_BOX, halfExtents=half, rgbaColor=RACK_WOOD, physicsClientId=client)
+    anchor = (BOOK_FRONT + BOOK_DEPTH / 2, length / 2 + END / 2, BASE + 1 * MM + half[2])
+    body = p.createMultiBody(0, -1, -1, anchor, linkMasses=[0.2], linkCollisionShapeIndices=[col],
+                             linkVisualShapeIndices=[vis], linkPositions=[[0, 0, 0]],
+                             linkOrientations=[[0, 0, 0, 1]], linkInertialFramePositions=[[0, 0, 0]],
+                             linkInertialFrameOrientations=[[0, 0, 0, 1]], linkParentIndices=[0],
+                             linkJointTypes=[p.JOINT_PRISMATIC], linkJointAxis=[[0, 1, 0]], physicsClientId=client)
+    start = y_free + half[1] - anchor[1]  # joint value with the plate's face on the last book
+    p.resetJointState(body, 0, start, physicsClientId=client)
+    p.changeDynamics(body, 0, lateralFriction=RACK_FRICTION, physicsClientId=client)
+    p.setJointMotorControl2(body, 0, p.VELOCITY_CONTROL, targetVelocity=-0.05, force=PRELOAD, physicsClientId=client)
+    return body
 
 
 class BookTask(Task):
     name = "book"
     variations = ("5-books", "11-books")
-    max_steps = 450
+    max_steps = 600  # the pull out against the neighbours' friction runs at ~8 mm/s
     start_pos = (0.38, 0.0, 0.32)
     opening = 0.045  # m: clears the thickest book
 

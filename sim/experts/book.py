@@ -1,0 +1,112 @@
+"""The book expert (INCOMPLETE: it pivots the book; the grasp that follows does not hold it yet).
+
+A teleoperator sees the red book's spine and its top to a few millimetres. They bring the closed hand over
+the book's top just behind the spine, lower it slowly until they feel it land (the arm's lag), then press
+down with a controlled force and drag towards themselves: friction at the top edge pivots the book about
+its bottom front edge. Then they open, lower the fingers beside the tilted book, close and pull it out.
+
+Measured on the real workcell (held-out config 0, closed hand pressing with the finger plates' bottoms):
+- press 4 N: the finger slides over the top without tilting it (plate x book friction 0.5 x 0.63 = 0.32
+  gives 1.3 N of drag; pivoting needs ~1.4 N at the top edge plus the press's own moment);
+- press 10 N (the lead cap allows ~12 N): the book tilts smoothly to ~27 deg, then the finger slips off the
+  top and the book falls back to 0 within ~1 s;
+- released at 27 deg it is back at ~4 deg within 0.5 s, faster than the gripper can open, lower and close.
+So the `grasp` and `pull` phases below are reached but close on nothing (see the report).
+touch=False: the same estimate; it lowers to the estimated top and presses open-loop.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from sim.experts.common import ExpertParams, commanded_pose, perturb_direction, step_toward
+from sim.experts.feel import lag
+from sim.tasks.book import BOOK_FRONT, HEIGHT, THICK
+from sim.tasks.geom import MM, pose
+from sim.world import STIFFNESS_POS
+
+FINGER_BOTTOM = 10 * MM  # the finger bottoms below the TCP (the tips' lower edge, sim/robot.py)
+PRESS_AT = 8 * MM  # press the top this far behind the spine
+HOVER = 15 * MM  # approach height over the estimated top
+TOUCH_LAG = 0.6 * MM  # blocked this far behind a downward command: landed on the top
+PRESS = 10.0  # N: below ~5 N the plates slide over the top without tilting the book
+DRAG_SPEED = 0.03  # m/s towards the robot while pressing
+DRAG = 75 * MM  # drag the top this far in front of the spine: ~18-22 deg of tilt, held by the neighbours
+OPEN_LIFT = 5 * MM  # rise while opening, so the fingers leave the top cleanly
+# Where the open fingers close on a tilted book: in front of the neighbours (whose spines are at the rack
+# front) and below the tilted top, for any tilt from ~12 to ~30 deg.
+GRASP_X = -22 * MM  # TCP x from the estimated spine
+GRASP_BELOW_TOP = 30 * MM  # TCP z below the estimated (upright) top
+REACH_SPEED = 0.03  # m/s: the open fingers straddle the book with ~10 mm a side
+CLOSED_ON = 1.0 * MM  # opening above the book's thickness at which the fingers have closed on it
+LIFT = 15 * MM  # first lift the book's bottom edge over the lip, then pull it out
+PULL = np.array([-0.22, 0.0, 0.05])  # m: out of the rack and up
+class BookExpert:
+    def __init__(self, env, seed: int = 0, touch: bool = True, **params):
+        self.env, self.world, self.touch = env, env.world, touch
+        self.params = ExpertParams(**params)
+        self.seed = seed
+        self.phase = "approach"
+
+    def reset(self, obs, info) -> None:
+        """The one look: the red book's spine and top, to a few millimetres."""
+        scene = self.env.task.scene
+        self.rng = np.random.default_rng(self.seed)
+        book_pos = np.asarray(pose(self.world.client, scene.books[scene.target])[0])
+        seen = book_pos + self.rng.normal(0, self.params.perception_mm * MM, 3)
+        self.height = HEIGHT[scene.target] * MM
+        self.thick = THICK[scene.target] * MM
+        self.top = seen[2] + self.height / 2
+        self.spine = BOOK_FRONT + (seen[0] - book_pos[0])  # x of the spine (the rack front is known by eye too)
+        self.press_x = self.spine + PRESS_AT
+        self.y = seen[1]
+        self.phase, self.grip = "approach", 1.0
+        self.mark = None  # TCP where the current phase began
+
+    def act(self, obs) -> np.ndarray:
+        prm, w = self.params, self.world
+        tcp = w.tcp_pose()[0]
+        target, _ = commanded_pose(w)
+        press = None
+        hover = np.array([self.press_x, self.y, self.top + FINGER_BOTTOM + HOVER])
+        if self.phase == "approach":
+            goal, speed = hover, prm.approach_speed
+            if np.linalg.norm(tcp - hover) < 1 * MM:
+                self.phase = "descend"
+        if self.phase == "descend":
+            goal, speed = np.array([self.press_x, self.y, self.top + FINGER_BOTTOM - 10 * MM]), prm.contact_speed
+            landed = -lag(w)[2] > TOUCH_LAG if self.touch else tcp[2] < self.top + FINGER_BOTTOM
+            if landed:
+                self.phase = "pivot"
+        if self.phase == "pivot":
+            goal, speed, press = np.array([self.spine - DRAG, self.y, tcp[2]]), DRAG_SPEED, PRESS
+            if not self.touch:  # open loop: along the estimated top, as deep as it believes it presses
+                goal[2], press = self.top + FINGER_BOTTOM - PRESS / STIFFNESS_POS, None
+            if tcp[0] < self.spine - DRAG + 1 * MM:
+                self.phase, self.mark = "open", tcp.copy()
+        if self.phase == "open":
+            self.grip, goal, speed = 0.0, self.mark + [0, 0, OPEN_LIFT], prm.contact_speed
+            if w.opening() > self.thick + 12 * MM:
+                self.phase = "reach"
+        if self.phase == "reach":
+            goal = np.array([self.spine + GRASP_X, self.y, self.top - GRASP_BELOW_TOP])
+            speed = REACH_SPEED
+            if np.linalg.norm(tcp - goal) < 1 * MM:
+                self.phase = "grasp"
+        if self.phase == "grasp":
+            self.grip, goal, speed = 1.0, tcp, prm.contact_speed
+            if w.opening() < self.thick + CLOSED_ON:
+                self.phase, self.mark = "lift", tcp.copy()
+        if self.phase == "lift":
+            goal, speed = self.mark + [0, 0, LIFT], REACH_SPEED
+            if tcp[2] > self.mark[2] + LIFT - 1 * MM:
+                self.phase, self.mark = "pull", tcp.copy()
+        if self.phase == "pull":
+            goal, speed = self.mark + PULL, prm.approach_speed
+
+        delta = perturb_direction(step_toward(target, goal, speed), self.rng, prm.perturb_deg)
+        if press is not None:  # force by lag: the impedance arm presses with stiffness x lead
+            delta[2] = (tcp[2] - press / STIFFNESS_POS) - target[2]
+        action = np.zeros(7)
+        action[:3], action[6] = delta, self.grip
+        return action
+

@@ -29,7 +29,7 @@ PRESS_AT = 8 * MM  # press the top this far behind the spine
 HOVER = 15 * MM  # approach height over the estimated top
 TOUCH_LAG = 0.6 * MM  # blocked this far behind a downward command: landed on the top
 PRESS = 10.0  # N: below ~5 N the plates slide over the top without tilting the book
-DRAG_SPEED = 0.03  # m/s towards the robot while pressing
+DRAG_SPEED = 0.02  # m/s towards the robot while pressing
 DRAG = 75 * MM  # drag the top this far in front of the spine: ~18-22 deg of tilt, held by the neighbours
 OPEN_LIFT = 5 * MM  # rise while opening, so the fingers leave the top cleanly
 # Where the open fingers close on a tilted book: in front of the neighbours (whose spines are at the rack

@@ -1,18 +1,16 @@
-"""The book expert (INCOMPLETE: it pivots the book; the grasp that follows does not hold it yet).
+"""The book expert: press the red book's top, pivot it towards the robot, grasp the tilted book, pull it out.
 
 A teleoperator sees the red book's spine and its top to a few millimetres. They bring the closed hand over
-the book's top just behind the spine, lower it slowly until they feel it land (the arm's lag), then press
-down with a controlled force and drag towards themselves: friction at the top edge pivots the book about
-its bottom front edge. Then they open, lower the fingers beside the tilted book, close and pull it out.
+the top just behind the spine, lower it slowly until they feel it land (the arm's lag), then press down with
+a controlled force (by lag: the impedance arm presses with stiffness x lead) and drag towards themselves:
+friction at the fingertips pivots the book about its bottom front edge. The squeezed row (sim/tasks/book.py)
+holds the book at the tilt it was left at, so they open, reach the open fingers round the part of the book
+that now stands in front of its neighbours, close, lift its bottom edge over the lip and pull it out.
 
-Measured on the real workcell (held-out config 0, closed hand pressing with the finger plates' bottoms):
-- press 4 N: the finger slides over the top without tilting it (plate x book friction 0.5 x 0.63 = 0.32
-  gives 1.3 N of drag; pivoting needs ~1.4 N at the top edge plus the press's own moment);
-- press 10 N (the lead cap allows ~12 N): the book tilts smoothly to ~27 deg, then the finger slips off the
-  top and the book falls back to 0 within ~1 s;
-- released at 27 deg it is back at ~4 deg within 0.5 s, faster than the gripper can open, lower and close.
-So the `grasp` and `pull` phases below are reached but close on nothing (see the report).
-touch=False: the same estimate; it lowers to the estimated top and presses open-loop.
+Measured (held-out configs): a press below ~5 N, or with the hard finger plates, slides over the top without
+tilting it; dragged at 3 cm/s the controller's damping ate the lead and the press, and the tips slipped.
+touch=False: the same estimate; it lowers to the estimated top and drags along it at the estimated depth
+(open loop: a top seen too high is never pressed, and the tilting top drops away from a fixed-height drag).
 """
 from __future__ import annotations
 

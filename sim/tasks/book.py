@@ -9,8 +9,9 @@ The books stand touching, squeezed by a sliding bookend that a force-limited mot
 was left. Without it a tilted book has no resting angle: released it falls back below ~30-34 deg and
 topples past ~34-36 deg, and no press-pivot-grasp sequence can work (measured). Touching books cost ~3x the
 solver time of 1 mm gaps (REFERENCE 4).
-Frictions are PyBullet's products of the two bodies' coefficients: book 0.63 gives book-book 0.4, the rack 0.8
-gives book-floor 0.5, as measured stable; a fingertip of friction f grips a book with 0.63 f.
+Frictions are PyBullet's products of the two bodies' coefficients: book 0.63 gives book-book 0.4, the rack 0.16
+gives book-floor 0.1 (at 0.5 the floor ate the bookend's squeeze before it reached the far end of the row);
+a fingertip of friction f grips a book with 0.63 f.
 """
 from __future__ import annotations
 

@@ -39,8 +39,7 @@ def plug_store(tmp_path_factory):
     return out
 
 
-@pytest.mark.parametrize("task", ["usb", "card", pytest.param("book", marks=pytest.mark.xfail(
-    strict=True, reason="no book expert yet (issue 5): record.py refuses the task"))])
+@pytest.mark.parametrize("task", ["usb", "card"])  # book episodes take 20-55 s: tests/test_expert_book.py
 def test_each_task_records_and_round_trips(tmp_path, task):
     out = tmp_path / f"{task}.zarr"
     result = rec("--task", task, "--episodes", 1, "--quick", "--out", out)

@@ -16,7 +16,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from sim.experts.common import ExpertParams, commanded_pose, perturb_direction, step_toward
+from sim.experts.common import Expert, commanded_pose, perturb_direction, step_toward
 from sim.experts.feel import lag
 from sim.tasks.book import BOOK_FRONT, HEIGHT, THICK
 from sim.tasks.geom import MM, pose
@@ -38,13 +38,7 @@ REACH_SPEED = 0.03  # m/s: the open fingers straddle the book with ~10 mm a side
 CLOSED_ON = 1.0 * MM  # opening above the book's thickness at which the fingers have closed on it
 LIFT = 15 * MM  # first lift the book's bottom edge over the lip, then pull it out
 PULL = np.array([-0.22, 0.0, 0.05])  # m: out of the rack and up
-class BookExpert:
-    def __init__(self, env, seed: int = 0, touch: bool = True, **params):
-        self.env, self.world, self.touch = env, env.world, touch
-        self.params = ExpertParams(**params)
-        self.seed = seed
-        self.phase = "approach"
-
+class BookExpert(Expert):
     def reset(self, obs, info) -> None:
         """The one look: the red book's spine and top, to a few millimetres."""
         scene = self.env.task.scene

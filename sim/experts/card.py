@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from sim.experts.common import ExpertParams, perturb_direction, step_toward
+from sim.experts.common import Expert, perturb_direction, step_toward
 from sim.experts.feel import lag, read_pad, tcp_yaw, wrap
 from sim.tasks.card import CARD, FLOOR, GRIP_BELOW_TOP, SWIPE, TOP
 from sim.tasks.geom import MM
@@ -45,10 +45,9 @@ TURN_STEP = 0.03  # rad per control step (0.3 rad/s)
 TURNED = np.radians(0.2)  # yaw error at which the approach counts as turned
 
 
-class CardExpert:
+class CardExpert(Expert):
     def __init__(self, env, seed: int = 0, touch: bool = True, **params):
-        self.env, self.touch = env, touch
-        self.params = ExpertParams(**params)
+        super().__init__(env, seed, touch, **params)
         self.rng = np.random.default_rng(seed)
         self.phase = "idle"
 

@@ -55,3 +55,16 @@ def commanded_pose(world) -> tuple[np.ndarray, np.ndarray]:
     move shows (the impedance arm presses with stiffness x lag).
     """
     return world._target_pos.copy(), world._target_rot.copy()
+
+
+class Expert:
+    """What every expert holds: its env, its seed, whether it may feel, its parameters and its phase.
+
+    Subclasses implement reset(obs, info), which takes the one noisy look at the scene, and act(obs).
+    """
+
+    def __init__(self, env, seed: int = 0, touch: bool = True, **params):
+        self.env, self.world, self.touch = env, env.world, touch
+        self.params = ExpertParams(**params)
+        self.seed = seed
+        self.phase = "approach"

@@ -9,6 +9,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from sim.experts.common import commanded_pose
+
 
 @dataclass(frozen=True)
 class PadReading:
@@ -28,7 +30,7 @@ def read_pad(rows: np.ndarray) -> PadReading:
 
 def lag(world) -> np.ndarray:
     """Controller target minus actual TCP position (m): what a blocked or pressing move builds up."""
-    return world._target_pos - world.tcp_pose()[0]
+    return commanded_pose(world)[0] - world.tcp_pose()[0]
 
 
 def tcp_yaw(world) -> float:

@@ -17,7 +17,7 @@ import numpy as np
 import pybullet as p
 
 from schema import CONTROL_HZ
-from sim.experts.common import ExpertParams, commanded_pose, perturb_direction, step_toward
+from sim.experts.common import Expert, commanded_pose, perturb_direction, step_toward
 from sim.tasks.geom import MM, box_corners, grasp_pose_in_tcp, pose, yaw_quat
 from sim.world import STIFFNESS_POS, matrix_to_rotvec, quat_to_matrix
 
@@ -56,13 +56,7 @@ def spiral_point(theta: float, pitch: float) -> np.ndarray:
     return np.array([r * np.cos(theta), r * np.sin(theta)])
 
 
-class InsertionExpert:
-    def __init__(self, env, seed: int = 0, touch: bool = True, **params):
-        self.env, self.world, self.touch = env, env.world, touch
-        self.params = ExpertParams(**params)
-        self.seed = seed
-        self.phase = "approach"
-
+class InsertionExpert(Expert):
     # --- episode start: the one look at the scene -----------------------------------------------
     def reset(self, obs, info) -> None:
         prm, scene = self.params, self.env.task.scene

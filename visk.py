@@ -38,6 +38,7 @@ class Preset:
     steps: int
     checkpoint_every: int
     eval_every: int
+    shift: int = 4  # random-shift augmentation: crop of the image padded by this many pixels
     lr: float = 1e-4
     weight_decay: float = 1e-4
 
@@ -48,10 +49,13 @@ PRESETS = {
                     layers=8, heads=4, dropout=0.1, head_hidden=256,
                     batch_size=256, steps=10_000, checkpoint_every=500, eval_every=500),
     # Same shape, sized by measurement (bench/bench_policy.py) to learn a task on a 2-core CPU in
-    # minutes: the 128x128 input stays, the encoder is thin, the trunk shallow.
+    # minutes: the 128x128 input stays, the encoder is thin, the trunk shallow. No random shift: with
+    # a few dozen demos from one start pose the policy reads the fixture's place in the static views,
+    # and a 4-pixel shift (about 6 mm at the plug strip) blurred it: on the quick plug set the policy
+    # touched down 10-20 mm off the socket with shift 4 and 1-2 mm off without (README, Results).
     "quick": Preset(channels=(16, 16, 32), blocks=1, groups=4, keypoints=32, token=64, width=64,
                     layers=2, heads=2, dropout=0.1, head_hidden=128,
-                    batch_size=16, steps=2000, checkpoint_every=500, eval_every=250),
+                    batch_size=16, steps=2000, checkpoint_every=500, eval_every=250, shift=0),
 }
 
 
@@ -60,7 +64,7 @@ def describe_presets() -> str:
     for name, p in PRESETS.items():
         lines.append(f"{name}: encoder {p.channels} x{p.blocks} blocks, {p.keypoints} keypoints, token {p.token}; "
                      f"trunk {p.layers} layers x {p.heads} heads, width {p.width}; batch {p.batch_size}, "
-                     f"{p.steps} steps, AdamW lr {p.lr:g} wd {p.weight_decay:g}")
+                     f"{p.steps} steps, AdamW lr {p.lr:g} wd {p.weight_decay:g}, shift {p.shift} px")
     return "\n".join(lines)
 
 

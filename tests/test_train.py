@@ -122,6 +122,8 @@ def test_augmentation_shifts_by_at_most_the_padding_and_is_seeded():
     assert len(out[:, :, 0, 0].unique()) > 3  # contrast moved the black background
     torch.manual_seed(0)
     torch.testing.assert_close(train.augment(images), out)
+    unshifted = train.augment(images, pad=0)  # the quick preset: colour jitter only
+    assert (unshifted[:, 0].amax(2).argmax(1) == 60).all()
 
 
 # --- training ---------------------------------------------------------------------------------

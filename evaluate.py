@@ -79,11 +79,15 @@ def rollout(job: dict) -> dict:
     try:
         obs, _ = env.reset(config=job["config"], seed=job["seed"])
         runner.reset(obs["skin"][:5] if "skin" in obs else None)
+        still = obs["skin"][-1] if "skin" in obs else None
         done = False
         while not done:
             if frames is not None:
                 frames.append(obs)
-            action = runner.act(latest(obs))
+            inputs = latest(obs)
+            if job["ablate_skin"]:  # the policy reads the reset reading all episode long: it feels nothing
+                inputs["skin"] = still
+            action = runner.act(inputs)
             if not np.all(np.isfinite(action)):
                 raise FloatingPointError("the policy produced a non-finite action")
             obs, _, terminated, truncated, info = env.step(action)
@@ -146,6 +150,8 @@ def run(
     video: int = typer.Option(0, help="save the first K rollouts as mp4"),
     name: str = typer.Option(None, help="results file name under RUN/eval/ [default: from the options]"),
     max_steps: int = typer.Option(None, help="cap each episode at N control steps [default: the task's limit]"),
+    ablate_skin: bool = typer.Option(False, help="feed a skin policy its reset reading at every step, to test "
+                                                 "whether it uses touch (kept out of the tables)"),
 ):
     info = checkpoint_info(ckpt)
     from sim.tasks import TASKS
@@ -160,6 +166,8 @@ def run(
     if not needs <= set(info["sensors"]):
         raise typer.BadParameter(f"the policy reads {sorted(needs)} but was trained on a store with sensors "
                                  f"{list(info['sensors'])}", param_hint="--ckpt")
+    if ablate_skin and "skin" not in info["modalities"]:
+        raise typer.BadParameter("--ablate-skin needs a policy that reads the skin", param_hint="--ablate-skin")
     if episodes < 1 or workers < 1:
         raise typer.BadParameter("--episodes and --workers must be at least 1")
     if configs == "held-out" and episodes > 10:
@@ -168,10 +176,10 @@ def run(
     skin_instance = NEW_SKIN_TASKS.get(task, 0) if skin_instance is None else skin_instance
     out_dir = Path(info["run_dir"]) / "eval"
     name = name or "-".join([variation or "in-domain", configs] + ([f"s{config_seed}"] if configs == "random" else [])
-                            + [f"skin{skin_instance}"])
+                            + [f"skin{skin_instance}"] + (["ablate-skin"] if ablate_skin else []))
     jobs = [{"ckpt": info["path"], "task": task, "sensors": info["sensors"], "variation": variation,
              "skin_instance": skin_instance, "config_id": cid, "config": cfg,
-             "max_steps": max_steps or TASKS[task].max_steps,
+             "max_steps": max_steps or TASKS[task].max_steps, "ablate_skin": ablate_skin,
              "seed": int(np.random.SeedSequence([RANDOM_CONFIG_SEED_BASE, cid, config_seed]).generate_state(1)[0]),
              "video": str(out_dir / f"{name}-cfg{cid}.mp4") if i < video else None}
             for i, (cid, cfg) in enumerate(configs_for(task, configs, episodes, config_seed))]
@@ -189,7 +197,7 @@ def run(
     summary = {"task": task, "tactile": tactile_of(info["modalities"]), "modalities": info["modalities"],
                "preset": info["preset"], "train_seed": info["train_seed"], "variation": variation, "configs": configs,
                "config_seed": config_seed if configs == "random" else None, "skin_instance": skin_instance,
-               "max_steps": jobs[0]["max_steps"], "checkpoint": info["path"], "episodes": len(results), "successes": sum(r["success"] for r in results),
+               "max_steps": jobs[0]["max_steps"], "ablate_skin": ablate_skin, "checkpoint": info["path"], "episodes": len(results), "successes": sum(r["success"] for r in results),
                "results": results}
     out_dir.mkdir(parents=True, exist_ok=True)
     tmp = out_dir / f".{name}.json.tmp"
@@ -225,7 +233,7 @@ def table_one(results: list[dict]) -> tuple[str, dict]:
     """Markdown Table I (in-domain, held-out configurations) and the cell values behind it."""
     cells: dict[tuple, list[float]] = {}
     for r in results:
-        if r["variation"] is None and r["configs"] == "held-out":
+        if r["variation"] is None and r["configs"] == "held-out" and not r.get("ablate_skin"):
             mods = ",".join(m for m in r["modalities"] if m not in ("skin", "digit"))
             cells.setdefault((r["tactile"], mods, r["task"]), []).append(out_of_10(r))
     tasks = [t for t in schema.TASKS if any(k[2] == t for k in cells)]
@@ -246,7 +254,7 @@ def table_two(results: list[dict]) -> str:
     """Table II: each variation, tactile policy vs the matching vision-only one."""
     cells: dict[tuple, list[float]] = {}
     for r in results:
-        if r["configs"] == "held-out":
+        if r["configs"] == "held-out" and not r.get("ablate_skin"):
             cells.setdefault((r["task"], r["variation"] or "in-domain", r["tactile"]), []).append(out_of_10(r))
     variations = sorted({k[:2] for k in cells if k[1] != "in-domain"})
     if not variations:

@@ -57,3 +57,10 @@ def test_unknown_variation_and_missing_sensor_are_usage_errors(tiny_run, tmp_pat
     torch.save(state, path)
     result = evaluate_run("--ckpt", path)
     assert result.exit_code == 2 and "the policy reads ['skin']" in result.output
+
+
+def test_skin_ablation_feeds_the_reset_reading_and_is_named_apart(tiny_run):
+    result = evaluate_run("--ckpt", tiny_run, "--episodes", 1, "--max-steps", 3, "--ablate-skin")
+    assert result.exit_code == 0, result.output
+    summary = json.loads((tiny_run / "eval" / "in-domain-held-out-skin0-ablate-skin.json").read_text())
+    assert summary["ablate_skin"] is True and summary["results"][0]["steps"] == 3

@@ -24,6 +24,7 @@ def test_table_one_layout_and_values():
     rs += [result("plug", ["cam", "wrist", "skin"], s, i) for i, s in enumerate((8, 9, 10))]
     rs += [result("card", ["cam", "wrist", "skin"], 5, 0, episodes=5)]  # 5/5 counts as 10/10
     rs += [result("plug", ["cam", "wrist", "skin"], 0, 0, variation="color")]  # not in Table I
+    rs += [dict(result("plug", ["cam", "wrist", "skin"], 0, 3), ablate_skin=True)]  # a diagnostic, not a seed
     text, cells = evaluate.table_one(rs)
     lines = text.splitlines()
     assert lines[0].startswith("| tactile | modalities | plug (sim) | card (sim) | plug (paper) | card (paper)")

@@ -1,13 +1,24 @@
 """Does the skin feel contact? `python -m sim.probe --task plug [--episodes N] [--seed S]`.
 
-Records expert episodes with the skin on, labels every 10 Hz step from ground truth: 'pressed' when the held
-object touches anything but the robot with some force (sum of contact normal forces > PRESSED_N), else
-'free'. Then fits one simple probe, a class-balanced logistic regression in numpy, on
-  - the baselined skin reading (the step's mean reading minus the median of the episode's first 5 readings),
-  - proprioception alone (the 7-d proprio vector),
-on the first episodes and prints its balanced accuracy on the last ones (held out by episode). As
-information it does the same for each expert phase against all other steps (inserted, swiping, pivoting...),
-and prints how big the skin change is in free motion compared with contact.
+Records expert episodes with the skin on and fits one simple probe, a class-balanced logistic regression in
+numpy (features standardised on the fit episodes), on the first episodes; it prints the balanced accuracy on
+the last ones (held out by episode), once on the skin and once on proprioception alone (the proprio vector).
+
+Labels, per 10 Hz control step, from ground truth: the held object's contact normal force with anything but
+the robot, AVERAGED over the step's physics steps (one physics step's force chatters: a card sliding in its
+slot reads 0, 3, 0, 3 N on successive steps while it rubs the wall all along):
+  - 'pressed': mean force > PRESSED_N;
+  - 'free': mean force < TOUCH_N (at most a brushing touch);
+  - in between: a light touch, neither free nor pressed; left out of fitting and scoring (the count is
+    printed). These are the steps where the 2 N boundary is decided by solver noise, not by the skin.
+
+Skin features, per step: the step's mean reading (its 10 readings span the same 100 ms the force is averaged
+over) minus the episode's BASELINE: the 15 signed values and, per chip, log(1 + |change|): contact changes
+span 10 uT (noise) to a few hundred uT, and a linear model on the signed values alone cannot say "large in
+any direction" (shear turns with the drag direction during a search).
+
+As information it also probes each expert phase against all other steps (inserted, swiping, pivoting...), and
+prints how big the skin change is in free steps and in pressed ones.
 """
 from __future__ import annotations
 
@@ -16,11 +27,12 @@ import argparse
 import numpy as np
 import pybullet as p
 
-from schema import TASKS
+from schema import SKIN_CHIPS, TASKS
 from sim.env import make_env
 from sim.experts import make_expert
 
-PRESSED_N = 2.0  # N of contact normal force between the held object and the world: pressed (a graze is free)
+PRESSED_N = 2.0  # N, mean contact normal force between the held object and the world: pressed
+TOUCH_N = 0.5  # N, below this the object is free; between the two a light touch, left out
 HELD_OUT = 1 / 3  # this fraction of the episodes (the last ones) is the test set
 # BASELINE: the median of the first 5 readings of the first control step, not of the reset observation. The
 # reset snapshot feeds the skin model one copy of the pad contacts, a control step two or three copies per
@@ -38,14 +50,28 @@ def held_body(task) -> int:
     raise ValueError(f"task {task.name!r}: its scene has no held object or target book to watch")
 
 
-def pressed(world, body: int) -> bool:
-    """Ground truth: the body pushes on something that is not the robot."""
+def world_force(world, body: int) -> float:
+    """Sum of the normal forces (N) with which the body touches anything that is not the robot."""
     pts = p.getContactPoints(bodyA=body, physicsClientId=world.client)
-    return sum(c[9] for c in pts if c[2] != world.body) > PRESSED_N
+    return float(sum(c[9] for c in pts if c[2] != world.body))
+
+
+def labels(force: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Per-step mean force (N) -> (pressed, scored): pressed above PRESSED_N; light touches are not scored."""
+    force = np.asarray(force, dtype=float)
+    pressed = force > PRESSED_N
+    return pressed, pressed | (force < TOUCH_N)
+
+
+def skin_features(skin: np.ndarray, baseline: np.ndarray) -> np.ndarray:
+    """(T, 10, 15) skin windows -> (T, 20): the mean change from baseline, signed, and log(1 + |change|) per chip."""
+    change = skin.mean(1) - baseline
+    size = np.linalg.norm(change.reshape(len(change), len(SKIN_CHIPS), -1), axis=2)
+    return np.hstack([change, np.log1p(size)])
 
 
 def record(task: str, episodes: int, seed: int) -> list[dict]:
-    """Expert episodes with the skin on: per step the baselined skin, proprio, label and expert phase."""
+    """Expert episodes with the skin on: per step the skin features, proprio, mean world force and phase."""
     env = make_env(task, sensors=("skin",), camera_hz=0)
     out = []
     for i in range(episodes):
@@ -54,30 +80,34 @@ def record(task: str, episodes: int, seed: int) -> list[dict]:
         expert = make_expert(env, seed=seed + i)
         expert.reset(obs, info)
         body = held_body(env.task)
-        baseline = None
-        rows = {"skin": [], "proprio": [], "pressed": [], "phase": []}
+        forces = []  # this control step's physics steps
+        env.world.add_step_callback(lambda world: forces.append(world_force(world, body)))
+        rows = {"skin": [], "proprio": [], "force": [], "phase": []}
         done = False
         while not done:
             action = expert.act(obs)
             phase = expert.phase
+            forces.clear()
             obs, _, terminated, truncated, step_info = env.step(action)
             done = terminated or truncated
-            if baseline is None:  # see BASELINE
-                baseline = np.median(obs["skin"][:5], axis=0)
-            rows["skin"].append(obs["skin"].mean(0) - baseline)
+            rows["skin"].append(obs["skin"])
             rows["proprio"].append(obs["proprio"])
-            rows["pressed"].append(pressed(env.world, body))
+            rows["force"].append(np.mean(forces))
             rows["phase"].append(phase)
         ep = {k: np.array(v) for k, v in rows.items()}
+        baseline = np.median(ep["skin"][0, :5], axis=0)  # see BASELINE
+        ep["change"] = np.linalg.norm(ep["skin"].mean(1) - baseline, axis=1)  # uT, for the printout
+        ep["skin"] = skin_features(ep.pop("skin"), baseline)
         ep["success"] = bool(step_info["success"])
         out.append(ep)
-        print(f"episode {i}: {len(ep['phase'])} steps, {ep['pressed'].mean():.0%} pressed, "
-              f"{'ok' if ep['success'] else 'failed'}", flush=True)
+        pressed, scored = labels(ep["force"])
+        print(f"episode {i}: {len(ep['phase'])} steps, {pressed.mean():.0%} pressed, "
+              f"{1 - scored.mean():.0%} light touch, {'ok' if ep['success'] else 'failed'}", flush=True)
     env.close()
     return out
 
 
-def fit_logistic(x: np.ndarray, y: np.ndarray, steps: int = 500, lr: float = 0.5, l2: float = 1e-3):
+def fit_logistic(x: np.ndarray, y: np.ndarray, steps: int = 2000, lr: float = 0.5, l2: float = 1e-3):
     """Class-balanced logistic regression by gradient descent on standardised features; returns predict(x)."""
     mu, sd = x.mean(0), x.std(0) + 1e-9
     z = (x - mu) / sd
@@ -100,19 +130,20 @@ def balanced_accuracy(y: np.ndarray, pred: np.ndarray) -> float:
 
 
 def probe(train: list[dict], test: list[dict], feature: str, label) -> float:
-    x_tr = np.concatenate([e[feature] for e in train])
-    y_tr = np.concatenate([label(e) for e in train])
-    y_te = np.concatenate([label(e) for e in test])
+    """Fit on train, balanced accuracy on test; label(ep) -> (y, scored) per step."""
+    def stack(eps):
+        parts = [(e[feature], *label(e)) for e in eps]
+        return (np.concatenate([x[k] for x, _, k in parts]), np.concatenate([y[k] for _, y, k in parts]))
+    (x_tr, y_tr), (x_te, y_te) = stack(train), stack(test)
     if y_tr.all() or not y_tr.any():
         return float("nan")
-    predict = fit_logistic(x_tr, y_tr)
-    return balanced_accuracy(y_te, predict(np.concatenate([e[feature] for e in test])))
+    return balanced_accuracy(y_te, fit_logistic(x_tr, y_tr)(x_te))
 
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--task", required=True, choices=TASKS)
-    ap.add_argument("--episodes", type=int, default=6)
+    ap.add_argument("--episodes", type=int, default=12)
     ap.add_argument("--seed", type=int, default=1000)
     args = ap.parse_args(argv)
     if args.episodes < 2:
@@ -120,22 +151,27 @@ def main(argv=None) -> int:
     eps = record(args.task, args.episodes, args.seed)
     n_test = max(1, int(round(len(eps) * HELD_OUT)))
     train, test = eps[:-n_test], eps[-n_test:]
-    print(f"fit on {len(train)} episodes, tested on {n_test} held-out episodes")
+    scored = np.concatenate([labels(e["force"])[1] for e in eps])
+    print(f"fit on {len(train)} episodes, tested on {n_test} held-out episodes; "
+          f"{(~scored).sum()} of {len(scored)} steps are light touches ({TOUCH_N}-{PRESSED_N} N), not scored")
 
     def fmt(v: float) -> str:
         return "  n/a" if np.isnan(v) else f"{v:5.1%}"
 
-    is_pressed = lambda e: e["pressed"]  # noqa: E731
+    def is_pressed(e):
+        return labels(e["force"])
+
     print(f"free vs pressed: balanced accuracy skin {fmt(probe(train, test, 'skin', is_pressed))}, "
           f"proprio {fmt(probe(train, test, 'proprio', is_pressed))}")
     phases = list(dict.fromkeys(ph for e in eps for ph in e["phase"]))
     for phase in phases[1:]:  # the first phase (free approach) is what the later ones are told apart from
-        is_phase = lambda e, ph=phase: e["phase"] == ph  # noqa: E731
+        def is_phase(e, ph=phase):
+            return e["phase"] == ph, np.ones(len(e["phase"]), bool)
         print(f"phase {phase:9s} vs rest: skin {fmt(probe(train, test, 'skin', is_phase))}, "
               f"proprio {fmt(probe(train, test, 'proprio', is_phase))}")
-    change = np.concatenate([np.linalg.norm(e["skin"], axis=1) for e in eps])
-    lab = np.concatenate([e["pressed"] for e in eps])
-    for name, sel in (("free", ~lab), ("pressed", lab)):
+    change = np.concatenate([e["change"] for e in eps])
+    pressed = np.concatenate([labels(e["force"])[0] for e in eps])
+    for name, sel in (("free", scored & ~pressed), ("pressed", pressed)):
         if sel.any():
             c = change[sel]
             print(f"skin change |reading - baseline| (uT), {name:7s}: median {np.median(c):6.1f}, "

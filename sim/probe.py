@@ -5,7 +5,7 @@ numpy (features standardised on the fit episodes), on the first episodes; it pri
 the last ones (held out by episode), once on the skin and once on proprioception alone (the proprio vector).
 
 Labels, per 10 Hz control step, from ground truth: the held object's contact normal force with anything but
-the robot, AVERAGED over the step's physics steps (one physics step's force chatters: a card sliding in its
+the robot (book: the hand's force on the target book, see pressing_force), AVERAGED over the step's physics steps (one physics step's force chatters: a card sliding in its
 slot reads 0, 3, 0, 3 N on successive steps while it rubs the wall all along):
   - 'pressed': mean force > PRESSED_N;
   - 'free': mean force < TOUCH_N (at most a brushing touch);
@@ -31,7 +31,7 @@ from schema import SKIN_CHIPS, TASKS
 from sim.env import make_env
 from sim.experts import make_expert
 
-PRESSED_N = 2.0  # N, mean contact normal force between the held object and the world: pressed
+PRESSED_N = 2.0  # N, mean pressing force (pressing_force) over a control step: pressed
 TOUCH_N = 0.5  # N, below this the object is free; between the two a light touch, left out
 HELD_OUT = 1 / 3  # this fraction of the episodes (the last ones) is the test set
 # BASELINE: the median of the first 5 readings of the first control step, not of the reset observation. The
@@ -40,20 +40,18 @@ HELD_OUT = 1 / 3  # this fraction of the episodes (the last ones) is the test se
 # the same grasp reads ~285 uT (two copies) or ~425 uT (three) away from the reset reading.
 
 
-def held_body(task) -> int:
-    """The body the probe watches: the object in the hand, or for the book task the target book."""
+def pressing_force(world, task) -> float:
+    """Ground truth (N): the held object's normal force on anything that is not the robot; the book task has
+    no held object until the grasp (and its book always stands on the rack), so there it is the hand's normal
+    force on the target book."""
     scene = task.scene
     if hasattr(scene, "held"):
-        return scene.held
+        pts = p.getContactPoints(bodyA=scene.held, physicsClientId=world.client)
+        return float(sum(c[9] for c in pts if c[2] != world.body))
     if hasattr(scene, "books"):
-        return scene.books[scene.target]
+        pts = p.getContactPoints(bodyA=scene.books[scene.target], bodyB=world.body, physicsClientId=world.client)
+        return float(sum(c[9] for c in pts))
     raise ValueError(f"task {task.name!r}: its scene has no held object or target book to watch")
-
-
-def world_force(world, body: int) -> float:
-    """Sum of the normal forces (N) with which the body touches anything that is not the robot."""
-    pts = p.getContactPoints(bodyA=body, physicsClientId=world.client)
-    return float(sum(c[9] for c in pts if c[2] != world.body))
 
 
 def labels(force: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -79,9 +77,8 @@ def record(task: str, episodes: int, seed: int) -> list[dict]:
         obs, info = env.reset(config=config, seed=seed + i)
         expert = make_expert(env, seed=seed + i)
         expert.reset(obs, info)
-        body = held_body(env.task)
         forces = []  # this control step's physics steps
-        env.world.add_step_callback(lambda world: forces.append(world_force(world, body)))
+        env.world.add_step_callback(lambda world: forces.append(pressing_force(world, env.task)))
         rows = {"skin": [], "proprio": [], "force": [], "phase": []}
         done = False
         while not done:

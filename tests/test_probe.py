@@ -1,0 +1,57 @@
+import numpy as np
+import pytest
+
+from schema import SKIN_DIM
+from sim.probe import labels, main, probe, record, skin_features
+
+
+def test_labels_leave_light_touches_out():
+    pressed, scored = labels([0.0, 0.3, 1.0, 2.0, 2.5, 12.0])
+    assert pressed.tolist() == [False, False, False, False, True, True]
+    assert scored.tolist() == [True, True, False, False, True, True]
+
+
+def test_skin_features_signed_change_and_log_size_per_chip():
+    base = np.full(SKIN_DIM, 100.0)
+    skin = np.tile(base, (2, 10, 1))
+    skin[1, :, :3] += (3.0, 4.0, 0.0)  # chip 0 (centre) moves 5 uT, the others not at all
+    f = skin_features(skin, base)
+    assert f.shape == (2, SKIN_DIM + 5)
+    assert np.allclose(f[0], 0.0)
+    assert np.allclose(f[1, :3], (3.0, 4.0, 0.0)) and np.allclose(f[1, SKIN_DIM], np.log1p(5.0))
+    assert np.allclose(f[1, SKIN_DIM + 1:], 0.0)
+
+
+def test_probe_scores_only_labelled_steps():
+    rng = np.random.default_rng(0)
+
+    def episode(n=200):
+        y = rng.random(n) < 0.5
+        x = rng.normal(size=(n, 2)) + 4.0 * y[:, None]
+        scored = rng.random(n) < 0.8
+        x[~scored] = -x[~scored]  # the unscored steps contradict the rule: counted, they would sink the score
+        return {"x": x, "y": y, "scored": scored}
+
+    eps = [episode() for _ in range(4)]
+    acc = probe(eps[:3], eps[3:], "x", lambda e: (e["y"], e["scored"]))
+    assert acc > 0.95
+    one_class = [dict(e, y=np.zeros(200, bool)) for e in eps]
+    assert np.isnan(probe(one_class[:3], one_class[3:], "x", lambda e: (e["y"], e["scored"])))
+
+
+def test_recorded_plug_episode_skin_feels_pressing():
+    # one short plug episode through the real physics and skin model: touch, search, insert
+    runs = [record("plug", episodes=1, seed=1000)[0] for _ in range(2)]
+    ep = runs[0]
+    n = len(ep["phase"])
+    assert ep["skin"].shape == (n, SKIN_DIM + 5) and ep["force"].shape == (n,) and len(ep["proprio"]) == n
+    pressed, scored = labels(ep["force"])
+    free = scored & ~pressed
+    assert pressed.sum() > 5 and free.sum() > 5
+    assert np.median(ep["change"][pressed]) > 5 * np.median(ep["change"][free])
+    assert np.array_equal(runs[0]["skin"], runs[1]["skin"])  # same seed, same episode
+
+
+def test_cli_rejects_too_few_episodes():
+    with pytest.raises(SystemExit, match="--episodes must be >= 2"):
+        main(["--task", "plug", "--episodes", "1"])

@@ -10,7 +10,7 @@ from sim.probe import balanced_accuracy, fit_logistic
 
 # Two configurations per task that the full expert solves quickly (a small estimate error): the test checks
 # that the whole loop (touch, search, push) works through the real physics, not the success rate.
-CASES = {"plug": (9, 7), "usb": (0, 2)}
+CASES = {"plug": (9, 7), "usb": (0, 7)}
 
 
 @pytest.fixture(scope="module", params=sorted(CASES))

@@ -24,10 +24,13 @@ from sim.world import STIFFNESS_POS, matrix_to_rotvec, quat_to_matrix
 ABOVE = 8 * MM  # the descent starts this far above the estimated contact height
 TOUCH_SHEAR = 2.0  # N: a pad-shear change this big (vs the reset baseline) is a touch
 TOUCH_LAG = 1.0 * MM  # or the hand held back this far behind a downward command
-# How hard and how fast to feel around, per task: a usb shell's 12 mm wide tip tilts into a port it half
-# covers, and dragged on at the plug's 8 N and 2 cm/s it is pulled through the port's rim (> 0.5 mm deep).
-SEARCH = {"plug": dict(force=8.0, speed=0.02), "usb": dict(force=5.0, speed=0.01)}  # N pressed, m/s along
-PUSH_FORCE = 12.0  # N pushing home (the world's lead cap bounds it anyway)
+# How hard and how fast to feel around, per task, and how hard to push home. A usb shell's 12 mm wide tip
+# tilts into a port it half covers: dragged on at the plug's 8 N and 2 cm/s, or pushed home at 12 N while
+# tilted, it is forced into the port's rim (> 0.5 mm deep). A catch on the face (held back off the spiral)
+# is a rim edge hooking the sunk shell: usb lifts clear of it rather than pushing (measured 45/50 vs 43/50
+# with 5 N and pushing; 3 N, 6 N home).
+SEARCH = {"plug": dict(force=8.0, speed=0.02, push=12.0, lift_on_catch=False),
+          "usb": dict(force=3.0, speed=0.01, push=6.0, lift_on_catch=True)}  # N pressed, m/s along, N home
 PITCH_PER_CLEARANCE = 1.4  # spiral pitch / clearance per side (1.8 let the noisy path miss holes)
 SEARCH_RADIUS = 10 * MM
 ON_TRACK = 1.0 * MM  # the spiral point only advances while the hand is this close to it
@@ -80,7 +83,9 @@ class InsertionExpert(Expert):
         self.goal = hole_world - self.goal_rot @ tip_tcp  # TCP position with the tips just on the face
 
         self.pitch = PITCH_PER_CLEARANCE * clearance_of(scene)
-        self.search_force, self.search_speed = SEARCH[self.env.task.name]["force"], SEARCH[self.env.task.name]["speed"]
+        style = SEARCH[self.env.task.name]
+        self.search_force, self.search_speed, self.push_force = style["force"], style["speed"], style["push"]
+        self.lift_on_catch = style["lift_on_catch"]
         self.baseline = self._shear()
         self.phase = "approach"
         self.touch_z = None
@@ -93,11 +98,15 @@ class InsertionExpert(Expert):
         rows = self.world.pad_contacts()
         return rows[:, 3:5].sum(0) if len(rows) else np.zeros(2)
 
-    def _touching(self, tcp: np.ndarray, target: np.ndarray) -> bool:
+    def _touching(self, tcp: np.ndarray, target: np.ndarray, lag_counts: bool = True) -> bool:
+        """A pad-shear change, or (at contact speed only) the hand held back behind a downward command.
+
+        At approach speed the free arm lags its target by more than TOUCH_LAG, so there shear alone counts.
+        """
         if not self.touch:
             return False
         shear = np.linalg.norm(self._shear() - self.baseline) > TOUCH_SHEAR
-        return shear or (tcp[2] - target[2]) > TOUCH_LAG
+        return shear or (lag_counts and (tcp[2] - target[2]) > TOUCH_LAG)
 
     # --- one 10 Hz decision ------------------------------------------------------------------------
     def act(self, obs) -> np.ndarray:
@@ -109,7 +118,11 @@ class InsertionExpert(Expert):
             waypoint, speed = self.goal + [0, 0, ABOVE], prm.approach_speed
             if np.linalg.norm(tcp - waypoint) < 1 * MM:
                 self.phase = "descend"
-            if self._touching(tcp, target):  # a big error in height: touched on the way
+            if tcp[2] > self.goal[2] + 2 * ABOVE:
+                # Far above anything: the grip settles as the arm starts moving (pad shear shifts by up to
+                # ~6 N), so the operator's sense of "free" is re-zeroed here rather than kept from the reset.
+                self.baseline = self._shear()
+            elif self._touching(tcp, target, lag_counts=False):  # a big error in height: touched on the way
                 self._start_search(tcp)
         if self.phase == "descend":
             waypoint, speed = np.array([*self.goal[:2], tcp[2] - 0.01]), prm.contact_speed
@@ -126,7 +139,7 @@ class InsertionExpert(Expert):
         if self.phase == "insert":
             waypoint, speed, press = self._insert_step(tcp)
         if self.phase == "push":
-            waypoint, speed, press = np.array([*self.goal[:2], tcp[2]]), prm.contact_speed, PUSH_FORCE
+            waypoint, speed, press = np.array([*self.goal[:2], tcp[2]]), prm.contact_speed, self.push_force
 
         delta = step_toward(target, waypoint, speed)
         if press is not None:  # force by lag: the impedance arm presses with stiffness x lead
@@ -147,7 +160,7 @@ class InsertionExpert(Expert):
         self.caught = 0
 
     def _search_step(self, tcp):
-        """Slide along the spiral, pressing lightly; a drop starts the insertion, a catch a push."""
+        """Slide along the spiral, pressing lightly; a drop starts the insertion, a catch a push (usb: a lift)."""
         if tcp[2] < self.touch_z - DROP:
             self._start_insert(tcp, 0.0, hooked=False)
             return self._insert_step(tcp)
@@ -160,6 +173,10 @@ class InsertionExpert(Expert):
         else:
             self.caught += 1
         dipped = tcp[2] < self.touch_z - DIP  # a pin tip partly in a hole
+        if self.caught >= CAUGHT_STEPS and not dipped and self.lift_on_catch:
+            self.phase, self.lift_to = "lift", self.touch_z + LIFT
+            self.spiral.theta += SKIP / max(np.linalg.norm(tcp[:2] - self.spiral.centre), self.pitch)
+            return np.array([*tcp[:2], self.lift_to]), self.params.contact_speed, None
         if self.caught >= CAUGHT_STEPS or dipped:
             # Dipped and held back: a pin tip hooked on the far wall of its hole, so ease back off that wall
             # and push. Dipped: stop dragging sideways (a pin scraping a wall as it drops in digs into it)
@@ -188,7 +205,7 @@ class InsertionExpert(Expert):
                 self.phase, self.lift_to = "lift", self.touch_z + LIFT
                 self.spiral.theta += SKIP / max(np.linalg.norm(tcp[:2] - self.spiral.centre), self.pitch)
         xy, self.nudge = tcp[:2] + self.nudge, self.nudge / 2
-        return np.array([*xy, tcp[2]]), self.params.contact_speed, PUSH_FORCE
+        return np.array([*xy, tcp[2]]), self.params.contact_speed, self.push_force
 
 
 class Spiral:

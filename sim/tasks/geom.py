@@ -120,9 +120,19 @@ def rect_minus_holes(outer, holes) -> list[tuple[float, float, float, float]]:
     return rects
 
 
-def plate_with_holes(outer, holes, z0, z1, rgba) -> list[Box]:
-    """Boxes of a plate from z0 to z1 with rectangular through-holes (body frame)."""
-    return [box_between((a, c, z0), (b, d, z1), rgba) for a, b, c, d in rect_minus_holes(outer, holes)]
+def plate_with_holes(outer, holes, z0, z1, rgba, runs_along: str = "x") -> list[Box]:
+    """Boxes of a plate from z0 to z1 with rectangular through-holes (body frame).
+
+    runs_along: the axis along which kept cells merge into long boxes; the seams between boxes then run
+    across the other axis from every hole corner.
+    """
+    if runs_along not in ("x", "y"):
+        raise ValueError(f"runs_along must be 'x' or 'y', got {runs_along!r}")
+    if runs_along == "x":
+        return [box_between((a, c, z0), (b, d, z1), rgba) for a, b, c, d in rect_minus_holes(outer, holes)]
+    swap = lambda r: (r[2], r[3], r[0], r[1])  # noqa: E731
+    return [box_between((a, c, z0), (b, d, z1), rgba)
+            for c, d, a, b in rect_minus_holes(swap(outer), [swap(h) for h in holes])]
 
 
 def centred_rect(cx, cy, wx, wy):

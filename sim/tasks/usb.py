@@ -35,11 +35,18 @@ def port_hole(y: float) -> tuple:
 
 
 def hub_boxes() -> list[Box]:
+    """The hub: a floor and a plate with the four ports.
+
+    The plate's boxes run along y (two full-length side rails, short pieces between ports): merged along x,
+    the seams at y = +-2.75 mm beside the target port gave the dragged shell ghost contacts with sideways
+    normals that Bullet deepens past 0.5 mm (5 of 50 episodes forced); along y no seam meets the port's
+    long walls, and the plate is 8 boxes instead of 13.
+    """
     outer = (-20 * MM, 20 * MM, -32 * MM, 52 * MM)
     floor = box_between((outer[0], outer[2], 0.0), (outer[1], outer[3], TOP - DEPTH), BLACK)
     led = box_between((11 * MM, -2 * MM, TOP), (15 * MM, 2 * MM, TOP + 0.5 * MM), GREEN, collide=False)
     lead = box_between((-3 * MM, 52 * MM, 2 * MM), (3 * MM, 120 * MM, 8 * MM), BLACK, collide=False)
-    return [floor, led, lead] + plate_with_holes(outer, [port_hole(y) for y in PORT_Y], TOP - DEPTH, TOP, DARK)
+    return [floor, led, lead] + plate_with_holes(outer, [port_hole(y) for y in PORT_Y], TOP - DEPTH, TOP, DARK, runs_along="y")
 
 
 def stick_boxes(variation):

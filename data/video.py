@@ -1,6 +1,7 @@
 """Episode videos: the four cameras tiled, the 15 skin channels plotted live beneath them.
 
 Drawn with OpenCV alone (fast, no matplotlib in the loop); one frame per control step, 10 fps.
+Beside each video a PNG still of its last frame, which carries the whole episode's skin trace.
 """
 from __future__ import annotations
 
@@ -41,7 +42,9 @@ def skin_panel(skin: np.ndarray, upto: int, width: int, extra_panels: list | Non
 
 
 def write_episode_video(path, episode: dict, caption: str = "") -> Path:
-    """episode: store-style arrays (cameras (T, W, 128,128,3), optional skin (T, 10, 15) and digit_*)."""
+    """episode: store-style arrays (cameras (T, W, 128,128,3), optional skin (T, 10, 15) and digit_*).
+
+    Writes path (mp4) and path with .png (the last frame)."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     steps = len(episode[schema.CAMERAS[0]])
@@ -64,5 +67,6 @@ def write_episode_video(path, episode: dict, caption: str = "") -> Path:
                     (255, 255, 255), 1)
         writer.write(bgr)
     writer.release()
+    cv2.imwrite(str(path.with_suffix(".png")), bgr)
     tmp.replace(path)
     return path

@@ -8,7 +8,9 @@
     python evaluate.py reproduce --quick                                     # record -> train -> evaluate -> table
 
 A run's results land in RUN/eval/<name>.json: one row per episode (config id, success, failure,
-steps, wall time) and the aggregate (successes out of the episodes run, seeds, skin instance).
+steps, wall time, closest_mm: how near the held object came to lining up with its hole or slot
+while at the fixture's face, negative = inside) and the aggregate (successes out of the episodes
+run, seeds, skin instance).
 """
 from __future__ import annotations
 
@@ -29,6 +31,7 @@ app = typer.Typer(add_completion=False, help=__doc__, rich_markup_mode=None, no_
 
 EVAL_CAMERA_HZ = 10  # the policy sees only each step's latest frame, which is the same at any camera rate
 RANDOM_CONFIG_SEED_BASE = 10**6  # --configs random draws from seeds far above any recording attempt's
+AT_FACE = 2e-3  # m: held object this close above the fixture's face (or in it) counts for closest_mm
 NEW_SKIN_TASKS = {"book": 1}  # the paper evaluated book retrieval with a new skin after the first tore
 TACTILE_ROWS = ("none", "skin", "digit")
 TABLE_MODALITIES = (("cam",), ("cam", "proprio"), ("cam", "wrist"), ("cam", "wrist", "proprio"))
@@ -75,6 +78,7 @@ def rollout(job: dict) -> dict:
                                     camera_hz=EVAL_CAMERA_HZ, skin_instance=job["skin_instance"]))
     runner, env = _WORKER["runner"], _WORKER["env"]
     tic, steps, failure, success = time.time(), 0, None, False
+    closest = np.inf  # m: the held object's smallest excess over its hole or slot edge at the face (plug, usb, card)
     frames = [] if job["video"] else None
     try:
         obs, _ = env.reset(config=job["config"], seed=job["seed"])
@@ -92,12 +96,17 @@ def rollout(job: dict) -> dict:
                 raise FloatingPointError("the policy produced a non-finite action")
             obs, _, terminated, truncated, info = env.step(action)
             steps += 1
+            if hasattr(env.task.scene, "measure"):
+                m = env.task.scene.measure()
+                if m["depth"] > -AT_FACE:
+                    closest = min(closest, m["outside"])
             done = terminated or truncated or steps >= job["max_steps"]
         success, failure = info["success"], info["failure"] or (None if info["success"] else "timeout")
     except (ValueError, FloatingPointError, RuntimeError) as e:  # a blow-up is this episode's failure
         failure = f"error: {e}"
     result = {"config_id": job["config_id"], "seed": job["seed"], "success": bool(success), "failure": failure,
-              "steps": steps, "wall_s": round(time.time() - tic, 2)}
+              "steps": steps, "wall_s": round(time.time() - tic, 2),
+              "closest_mm": round(closest * 1000, 2) if np.isfinite(closest) else None}
     if frames:
         from data.video import write_episode_video
 

@@ -55,7 +55,9 @@ def make_store(path, episodes=12, length=20, sensors=("skin",), camera_hz=10, se
 
 @pytest.fixture(scope="module")
 def store_path(tmp_path_factory):
-    return make_store(tmp_path_factory.mktemp("demos") / "plug.zarr")
+    # 24 square positions: without random shift (the quick preset) 12 were too few to interpolate the
+    # held-out episodes' x/y from (val 0.61 of the constant guess; with 24, 0.22)
+    return make_store(tmp_path_factory.mktemp("demos") / "plug.zarr", episodes=24)
 
 
 def run_train(*args):

@@ -51,7 +51,7 @@ PRESETS = {
     # Same shape, sized by measurement (bench/bench_policy.py) to learn a task on a 2-core CPU in
     # minutes: the 128x128 input stays, the encoder is thin, the trunk shallow. No random shift: with
     # a few dozen demos from one start pose the policy reads the fixture's place in the static views,
-    # and a 4-pixel shift (about 6 mm at the plug strip) blurs it: on the quick plug set the ViSk
+    # and a 4-pixel shift (several mm at the plug strip) blurs it: on the quick plug set the ViSk
     # policy (seed 0) went from 0/10 held-out successes with shift 4 to 4/10 without (RESULTS.md).
     "quick": Preset(channels=(16, 16, 32), blocks=1, groups=4, keypoints=32, token=64, width=64,
                     layers=2, heads=2, dropout=0.1, head_hidden=128,

@@ -66,12 +66,13 @@ def augment(images: torch.Tensor, pad: int = 4) -> torch.Tensor:
     return y.clamp_(0, 1).view(b, h, w, 3).movedim(-1, -3)
 
 
-def to_device(batch: dict, device, train: bool, shift: int = 4) -> dict:
-    """Sampler batch -> Policy inputs (and targets) on the device; cameras augmented when training."""
+def to_device(batch: dict, device, shift: int | None = None) -> dict:
+    """Sampler batch -> Policy inputs (and targets) on the device; cameras augmented (random shift by
+    `shift` pixels, colour jitter) when a shift is given, i.e. when training."""
     obs = {}
     for key, value in batch.items():
         value = value.to(device, non_blocking=True)
-        if train and key in schema.CAMERAS:  # DIGIT images are not photographs of a scene
+        if shift is not None and key in schema.CAMERAS:  # DIGIT images are not photographs of a scene
             value = augment(value, shift)
         elif key in schema.CAMERAS + schema.DIGITS:
             value = visk.images_to_tensor(value)
@@ -247,7 +248,7 @@ def main(
         total = count = 0.0
         with torch.no_grad():
             for batch in sampling.Sampler(val_demos, seed=0).sweep(max(batch_size // world, 1), VAL_SAMPLES):
-                obs = to_device(batch, dev, train=False)
+                obs = to_device(batch, dev)
                 loss = policy.loss(policy(obs), obs["action"], obs["mask"])
                 total, count = total + loss.item() * len(obs["mask"]), count + len(obs["mask"])
         policy.train()
@@ -267,7 +268,7 @@ def main(
     for step in bar:
         t0 = time.perf_counter()
         batch = sampler.sample(batch_size // world)
-        obs = to_device(batch, dev, train=True, shift=p.shift)
+        obs = to_device(batch, dev, shift=p.shift)
         t_data += time.perf_counter() - t0
         loss = policy.loss(model(obs), obs["action"], obs["mask"])
         optimiser.zero_grad(set_to_none=True)

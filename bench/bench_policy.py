@@ -58,7 +58,7 @@ def bench_training(policy, demos, batch, steps, device) -> dict:
         t0 = time.perf_counter()
         batch_ = sampler.sample(batch)
         t1 = time.perf_counter()
-        obs = train.to_device(batch_, device, train=True)
+        obs = train.to_device(batch_, device, shift=policy.config["shift"])
         sync(device)
         t2 = time.perf_counter()
         loss = policy.loss(policy(obs), obs["action"], obs["mask"])

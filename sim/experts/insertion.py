@@ -174,8 +174,7 @@ class InsertionExpert(Expert):
             self.caught += 1
         dipped = tcp[2] < self.touch_z - DIP  # a pin tip partly in a hole
         if self.caught >= CAUGHT_STEPS and not dipped and self.lift_on_catch:
-            self.phase, self.lift_to = "lift", self.touch_z + LIFT
-            self.spiral.theta += SKIP / max(np.linalg.norm(tcp[:2] - self.spiral.centre), self.pitch)
+            self._lift_and_skip(tcp)
             return np.array([*tcp[:2], self.lift_to]), self.params.contact_speed, None
         if self.caught >= CAUGHT_STEPS or dipped:
             # Dipped and held back: a pin tip hooked on the far wall of its hole, so ease back off that wall
@@ -201,11 +200,15 @@ class InsertionExpert(Expert):
             self.caught = 0
             if self.hooked and self.main is None:  # a hole within a millimetre or two: feel around it first
                 self.phase, self.main, self.spiral = "search", self.spiral, Spiral(tcp[:2].copy(), LOCAL_RADIUS)
-            else:  # lift clear and search on past the false spot
-                self.phase, self.lift_to = "lift", self.touch_z + LIFT
-                self.spiral.theta += SKIP / max(np.linalg.norm(tcp[:2] - self.spiral.centre), self.pitch)
+            else:
+                self._lift_and_skip(tcp)
         xy, self.nudge = tcp[:2] + self.nudge, self.nudge / 2
         return np.array([*xy, tcp[2]]), self.params.contact_speed, self.push_force
+
+    def _lift_and_skip(self, tcp) -> None:
+        """Lift clear of the face and search on SKIP further along the spiral, past the spot that held the pins."""
+        self.phase, self.lift_to = "lift", self.touch_z + LIFT
+        self.spiral.theta += SKIP / max(np.linalg.norm(tcp[:2] - self.spiral.centre), self.pitch)
 
 
 class Spiral:

@@ -46,7 +46,8 @@ def hub_boxes() -> list[Box]:
     floor = box_between((outer[0], outer[2], 0.0), (outer[1], outer[3], TOP - DEPTH), BLACK)
     led = box_between((11 * MM, -2 * MM, TOP), (15 * MM, 2 * MM, TOP + 0.5 * MM), GREEN, collide=False)
     lead = box_between((-3 * MM, 52 * MM, 2 * MM), (3 * MM, 120 * MM, 8 * MM), BLACK, collide=False)
-    return [floor, led, lead] + plate_with_holes(outer, [port_hole(y) for y in PORT_Y], TOP - DEPTH, TOP, DARK, runs_along="y")
+    plate = plate_with_holes(outer, [port_hole(y) for y in PORT_Y], TOP - DEPTH, TOP, DARK, runs_along="y")
+    return [floor, led, lead] + plate
 
 
 def stick_boxes(variation):

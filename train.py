@@ -37,20 +37,22 @@ app = typer.Typer(add_completion=False, pretty_exceptions_enable=False, rich_mar
 
 # --- augmentation: on the batch, in torch, on the training device ----------------------------
 def augment(images: torch.Tensor, pad: int = 4) -> torch.Tensor:
-    """(B, H, W, 3) uint8 -> (B, 3, H, W) float in [0, 1], shifted and colour-jittered per image.
+    """(B, [T,] H, W, 3) uint8 -> (B, [T,] 3, H, W) float in [0, 1], shifted and colour-jittered per sample.
 
     Shift: a random crop of the image padded by `pad` edge pixels, done as clamped indices.
     Jitter: brightness 0.3, contrast 0.3, saturation 0.2 are each linear in the pixel, so they
     compose into one 3x3 colour map plus an offset per image: one pass over the pixels (this
     machine is memory-bound), clamped once at the end rather than after every stage.
+    The T frames of an observation history share their sample's draw, so the motion between them survives.
     """
-    b, h, w, _ = images.shape
+    frames = images if images.dim() == 5 else images[:, None]
+    b, t, h, w, _ = frames.shape
     dev = images.device
     dy, dx = torch.randint(-pad, pad + 1, (2, b, 1), device=dev)
     rows = (torch.arange(h, device=dev) + dy).clamp_(0, h - 1)
     cols = (torch.arange(w, device=dev) + dx).clamp_(0, w - 1)
-    x = torch.gather(images.reshape(b, h, w * 3), 1, rows[:, :, None].expand(b, h, w * 3)).view(b, h, w, 3)
-    x = torch.gather(x, 2, cols[:, None, :, None].expand(b, h, w, 3))
+    x = torch.gather(frames.reshape(b, t, h, w * 3), 2, rows[:, None, :, None].expand(b, t, h, w * 3))
+    x = torch.gather(x.view(b, t, h, w, 3), 3, cols[:, None, None, :, None].expand(b, t, h, w, 3))
 
     def factor(spread):
         return 1 + (torch.rand(b, 1, 1, device=dev) * 2 - 1) * spread
@@ -60,10 +62,11 @@ def augment(images: torch.Tensor, pad: int = 4) -> torch.Tensor:
     # saturation s: x -> s x + (1 - s) gray(x); contrast c about the mean gray m of the brightened image
     sat = saturation * torch.eye(3, device=dev) + (1 - saturation) * luma  # rows: output channels
     colour = contrast * brightness * sat / 255.0
-    mean_gray = (x.sum((1, 2), dtype=torch.float32) / (h * w)) @ luma / 255.0  # (B,)
-    offset = (1 - contrast[:, 0, 0]) * brightness[:, 0, 0] * mean_gray
-    y = torch.matmul(x.float().view(b, h * w, 3), colour.transpose(1, 2)) + offset[:, None, None]
-    return y.clamp_(0, 1).view(b, h, w, 3).movedim(-1, -3)
+    mean_gray = (x.sum((2, 3), dtype=torch.float32) / (h * w)) @ luma / 255.0  # (B, T)
+    offset = (1 - contrast[:, 0]) * brightness[:, 0] * mean_gray
+    y = torch.matmul(x.float().view(b, t, h * w, 3), colour.transpose(1, 2)[:, None]) + offset[:, :, None, None]
+    y = y.clamp_(0, 1).view(b, t, h, w, 3).movedim(-1, -3)
+    return y if images.dim() == 5 else y[:, 0]
 
 
 def to_device(batch: dict, device, shift: int | None = None) -> dict:
@@ -214,7 +217,7 @@ def main(
     torch.manual_seed(seed * 1000 + rank)
     np.random.seed(seed * 1000 + rank)
     random.seed(seed * 1000 + rank)
-    sampler = sampling.Sampler(train_demos, seed=np.random.SeedSequence([seed, rank]))
+    sampler = sampling.Sampler(train_demos, seed=np.random.SeedSequence([seed, rank]), history=p.history)
     # The statistics buffers never change, so DDP need not broadcast them every step.
     model = torch.nn.parallel.DistributedDataParallel(policy, broadcast_buffers=False) if world > 1 else policy
     optimiser = torch.optim.AdamW(policy.parameters(), lr=p.lr, weight_decay=p.weight_decay)
@@ -247,7 +250,7 @@ def main(
         policy.eval()
         total = count = 0.0
         with torch.no_grad():
-            for batch in sampling.Sampler(val_demos, seed=0).sweep(max(batch_size // world, 1), VAL_SAMPLES):
+            for batch in sampling.Sampler(val_demos, seed=0, history=p.history).sweep(max(batch_size // world, 1), VAL_SAMPLES):
                 obs = to_device(batch, dev)
                 loss = policy.loss(policy(obs), obs["action"], obs["mask"])
                 total, count = total + loss.item() * len(obs["mask"]), count + len(obs["mask"])

@@ -3,9 +3,10 @@
 Read top to bottom: presets -> input preprocessing shared by training and deployment ->
 encoders -> causal trunk -> the Policy (normalisation inside) -> checkpoints -> Runner.
 
-One step of the policy sees one token per input: [cameras..., skin, digits..., proprio, ACTION].
-The trunk is causal, so only the learnable action token (last) sees every input; its output feeds
-an MLP head that predicts the next CHUNK actions, starting at the current step.
+One step of the policy sees one token per input: [cameras..., skin, digits..., proprio], for each of
+the last `history` control steps (oldest first; BAKU's observation history; 1: the current step only), then the
+learnable ACTION token. The trunk is causal, so only the action token (last) sees every input; its
+output feeds an MLP head that predicts the next CHUNK actions, starting at the current step.
 """
 from __future__ import annotations
 
@@ -39,6 +40,7 @@ class Preset:
     checkpoint_every: int
     eval_every: int
     shift: int = 4  # random-shift augmentation: crop of the image padded by this many pixels
+    history: int = 1  # control steps of observations the policy sees (the current one and history - 1 before)
     lr: float = 1e-4
     weight_decay: float = 1e-4
 
@@ -57,6 +59,9 @@ PRESETS = {
                     layers=2, heads=2, dropout=0.1, head_hidden=128,
                     batch_size=16, steps=2000, checkpoint_every=500, eval_every=250, shift=0),
 }
+# With an observation history: a search that follows a path (a spiral, a sweep) depends on where along
+# the path the hand is, which one observation does not show (RESULTS.md); three steps show the motion.
+PRESETS["quick-h3"] = dataclasses.replace(PRESETS["quick"], history=3)
 
 
 def describe_presets() -> str:
@@ -64,7 +69,8 @@ def describe_presets() -> str:
     for name, p in PRESETS.items():
         lines.append(f"{name}: encoder {p.channels} x{p.blocks} blocks, {p.keypoints} keypoints, token {p.token}; "
                      f"trunk {p.layers} layers x {p.heads} heads, width {p.width}; batch {p.batch_size}, "
-                     f"{p.steps} steps, AdamW lr {p.lr:g} wd {p.weight_decay:g}, shift {p.shift} px")
+                     f"{p.steps} steps, AdamW lr {p.lr:g} wd {p.weight_decay:g}, shift {p.shift} px, "
+                     f"history {p.history}")
     return "\n".join(lines)
 
 
@@ -229,26 +235,28 @@ class Policy(nn.Module):
     """obs dict (schema keys) -> (B, CHUNK, ACTION_DIM) actions.
 
     Inputs as the sampler and the Runner give them: images float (B, 3, H, W) (see
-    images_to_tensor), skin baselined in uT (B, 15), proprio raw (B, 7). Skin scale, proprio
-    mean/std and the action range are buffers, so they travel in the state dict.
+    images_to_tensor), skin baselined in uT (B, 15), proprio raw (B, 7); with a history of
+    H > 1 steps every input has a time axis after the batch, (B, H, ...), oldest first. Skin
+    scale, proprio mean/std and the action range are buffers, so they travel in the state dict.
     """
 
     def __init__(self, config: dict):
         super().__init__()
         self.config = dict(config)
-        p = Preset(**{f.name: config[f.name] for f in dataclasses.fields(Preset)})
+        # .get: checkpoints from before a field existed hold its default
+        p = Preset(**{f.name: config.get(f.name, f.default) for f in dataclasses.fields(Preset)})
         keys = config["keys"]
         self.cameras = [k for k in keys if k in schema.CAMERAS]
         self.digits = [k for k in keys if k in schema.DIGITS]
         self.use_skin, self.use_proprio = schema.SKIN in keys, "proprio" in keys
-        self.chunk = config["chunk"]
+        self.chunk, self.history = config["chunk"], p.history
         self.camera_encoder = ImageEncoder(p)
         self.digit_encoder = ImageEncoder(p) if self.digits else None
         self.skin_encoder = mlp_token(schema.SKIN_DIM, p.token) if self.use_skin else None
         self.proprio_encoder = mlp_token(schema.PROPRIO_DIM, p.token) if self.use_proprio else None
         self.action_token = nn.Parameter(torch.randn(1, 1, p.token) * 0.02)
-        n_tokens = len(self.cameras) + self.use_skin + len(self.digits) + self.use_proprio + 1
-        self.trunk = Trunk(p, n_tokens)
+        self.tokens_per_step = len(self.cameras) + self.use_skin + len(self.digits) + self.use_proprio
+        self.trunk = Trunk(p, self.history * self.tokens_per_step + 1)
         self.head = nn.Sequential(nn.Linear(p.width, p.head_hidden), nn.ReLU(),
                                   nn.Linear(p.head_hidden, p.head_hidden), nn.ReLU(),
                                   nn.Linear(p.head_hidden, schema.ACTION_DIM * self.chunk), nn.Tanh())
@@ -269,17 +277,20 @@ class Policy(nn.Module):
     def forward(self, obs: dict) -> torch.Tensor:
         """Normalised action chunk (B, CHUNK, ACTION_DIM) in [-1, 1]."""
         b = obs[self.cameras[0]].shape[0]
+        if self.history > 1:  # every step of every sample through the encoders at once
+            obs = {k: v.flatten(0, 1) for k, v in obs.items() if k in self.config["keys"]}
+        n = b * self.history
         cams = torch.cat([obs[k] for k in self.cameras])  # one batched pass through the shared encoder
-        tokens = [self.camera_encoder(cams).view(len(self.cameras), b, -1).transpose(0, 1)]
+        tokens = [self.camera_encoder(cams).view(len(self.cameras), n, -1).transpose(0, 1)]
         if self.use_skin:
             tokens.append(self.skin_encoder(obs[schema.SKIN] / self.skin_scale)[:, None])
         if self.digits:
             digits = torch.cat([obs[k] for k in self.digits])
-            tokens.append(self.digit_encoder(digits).view(len(self.digits), b, -1).transpose(0, 1))
+            tokens.append(self.digit_encoder(digits).view(len(self.digits), n, -1).transpose(0, 1))
         if self.use_proprio:
             tokens.append(self.proprio_encoder((obs["proprio"] - self.proprio_mean) / self.proprio_std)[:, None])
-        tokens.append(self.action_token.expand(b, -1, -1))
-        features = self.trunk(torch.cat(tokens, dim=1))[:, -1]
+        steps = torch.cat(tokens, dim=1).view(b, self.history * self.tokens_per_step, -1)  # oldest step first
+        features = self.trunk(torch.cat([steps, self.action_token.expand(b, -1, -1)], dim=1))[:, -1]
         return self.head(features).view(b, self.chunk, schema.ACTION_DIM)
 
     def loss(self, predicted: torch.Tensor, actions: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
@@ -349,6 +360,7 @@ class Runner:
 
     def reset(self, first_skin_readings: np.ndarray | None = None) -> None:
         self.ensemble.reset()
+        self.past = []  # the policy's inputs at the last history - 1 steps, oldest first
         self.baseline = None if first_skin_readings is None else skin_baseline(first_skin_readings)
         self.first_digit = {}
 
@@ -371,7 +383,18 @@ class Runner:
             inputs[key] = images_to_tensor(tensor) if key in schema.CAMERAS or key in schema.DIGITS else tensor
         return inputs
 
+    def _with_history(self, inputs: dict) -> dict:
+        """Stack the last `history` steps' inputs on a time axis; before there are enough, the first step
+        stands in for the missing ones, as the training sampler does at an episode's start."""
+        h = self.policy.history
+        if h == 1:
+            return inputs
+        steps = (self.past + [inputs])[-h:]
+        self.past = steps[1:] if len(steps) == h else steps
+        steps = [steps[0]] * (h - len(steps)) + steps
+        return {k: torch.stack([s[k] for s in steps], dim=1) for k in inputs}
+
     @torch.inference_mode()
     def act(self, obs: dict) -> np.ndarray:
-        chunk = self.policy.predict(self._inputs(obs))[0].double().cpu().numpy()
+        chunk = self.policy.predict(self._with_history(self._inputs(obs)))[0].double().cpu().numpy()
         return self.ensemble(chunk).astype(np.float32)

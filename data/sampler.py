@@ -10,6 +10,9 @@ take from t on (the SAME step, not t + 1, which was an off-by-one of the origina
     proprio   as recorded
     action    actions t .. t + CHUNK - 1, and a mask that is False past the episode's end
 
+With an observation history of H steps, every observation is taken at t - H + 1 .. t (a time axis
+after the batch), the episode's first step standing in for steps before its start.
+
 Only the latest frame of each window is loaded, so a 96-demo recording with four cameras fits
 in a few GB; sampling is then an index gather, far cheaper than a training step.
 """
@@ -56,6 +59,7 @@ class Demos:
     proprio: np.ndarray  # (N, 8)
     actions: np.ndarray  # (N, 7)
     episode: np.ndarray  # (N,) episode number within these demos
+    start: np.ndarray  # (N,) the first step of the row's episode
     end: np.ndarray  # (N,) one past the last step of the row's episode
 
     def __len__(self):
@@ -68,7 +72,7 @@ def load(stores, episode_ids, modalities, digit_mode: str = "raw") -> Demos:
         raise ValueError(f"unknown DIGIT mode {digit_mode!r}; allowed: {', '.join(visk.DIGIT_MODES)}")
     keys = schema.modality_keys(modalities)
     image_keys = [k for k in keys if k in schema.CAMERAS + schema.DIGITS]
-    parts = {name: [] for name in ("skin", "skin_readings", "proprio", "actions", "episode", "end", *image_keys)}
+    parts = {name: [] for name in ("skin", "skin_readings", "proprio", "actions", "episode", "start", "end", *image_keys)}
     first = {k: [] for k in keys if k in schema.DIGITS}
     offset = episode = 0
     for store, ids in zip(stores, episode_ids):
@@ -86,6 +90,7 @@ def load(stores, episode_ids, modalities, digit_mode: str = "raw") -> Demos:
             parts["proprio"].append(ep["proprio"])
             parts["actions"].append(ep["action"])
             parts["episode"].append(np.full(n, episode))
+            parts["start"].append(np.full(n, offset))
             parts["end"].append(np.full(n, offset + n))
             offset, episode = offset + n, episode + 1
     if not episode:
@@ -98,7 +103,8 @@ def load(stores, episode_ids, modalities, digit_mode: str = "raw") -> Demos:
                  skin_readings=cat("skin_readings", 0).astype(np.float32),
                  proprio=np.concatenate(parts["proprio"]).astype(np.float32),
                  actions=np.concatenate(parts["actions"]).astype(np.float32),
-                 episode=np.concatenate(parts["episode"]), end=np.concatenate(parts["end"]))
+                 episode=np.concatenate(parts["episode"]), start=np.concatenate(parts["start"]),
+                 end=np.concatenate(parts["end"]))
 
 
 def statistics(demos: Demos) -> dict:
@@ -116,8 +122,8 @@ def statistics(demos: Demos) -> dict:
 class Sampler:
     """Random batches of steps with their own numpy generator (its state is checkpointed)."""
 
-    def __init__(self, demos: Demos, seed: int):
-        self.demos = demos
+    def __init__(self, demos: Demos, seed: int, history: int = 1):
+        self.demos, self.history = demos, history
         self.rng = np.random.default_rng(seed)
 
     def sample(self, batch_size: int) -> dict:
@@ -133,14 +139,17 @@ class Sampler:
     def batch(self, index: np.ndarray) -> dict:
         """Step indices -> tensors: images as stored (uint8 HWC, int16 for DIGIT differences)."""
         d = self.demos
+        seen = index  # the steps whose observations the policy sees: (B,), or (B, H) with a history
+        if self.history > 1:
+            seen = np.maximum(index[:, None] + np.arange(1 - self.history, 1), d.start[index, None])
         out = {}
         for k, frames in d.frames.items():
-            first = d.first_frames[k][d.episode[index]] if k in d.first_frames and d.digit_mode == "first" else None
-            out[k] = torch.from_numpy(visk.digit_input(frames[index], first))
+            first = d.first_frames[k][d.episode[seen]] if k in d.first_frames and d.digit_mode == "first" else None
+            out[k] = torch.from_numpy(visk.digit_input(frames[seen], first))
         if schema.SKIN in d.keys:
-            out[schema.SKIN] = torch.from_numpy(d.skin[index])
+            out[schema.SKIN] = torch.from_numpy(d.skin[seen])
         if "proprio" in d.keys:
-            out["proprio"] = torch.from_numpy(d.proprio[index])
+            out["proprio"] = torch.from_numpy(d.proprio[seen])
         steps = index[:, None] + np.arange(schema.CHUNK)
         mask = steps < d.end[index, None]
         out["action"] = torch.from_numpy(d.actions[np.where(mask, steps, index[:, None])])

@@ -91,6 +91,19 @@ def test_sample_pairs_a_step_with_the_chunk_starting_at_that_step(tmp_path):
     np.testing.assert_array_equal(batch["proprio"][0].numpy(), ep["proprio"][4])
 
 
+def test_history_sampler_sees_the_last_steps_and_the_first_step_before_the_start(tmp_path):
+    path = make_store(tmp_path / "s.zarr", episodes=3, length=14)
+    store = EpisodeStore.open(path)
+    demos = sampling.load([store], [np.arange(3)], "wrist,skin,proprio")
+    start, _ = store.episode_bounds(1)
+    ep = store.episode(1)
+    batch = sampling.Sampler(demos, seed=0, history=3).batch(np.array([start + 1, start + 6]))
+    assert batch["wrist"].shape == (2, 3, 128, 128, 3) and batch["skin"].shape == (2, 3, schema.SKIN_DIM)
+    np.testing.assert_array_equal(batch["wrist"][0].numpy(), ep["wrist"][[0, 0, 1], -1])  # oldest first
+    np.testing.assert_array_equal(batch["proprio"][1].numpy(), ep["proprio"][4:7])
+    np.testing.assert_array_equal(batch["action"][1, :8].numpy(), ep["action"][6:14])  # the chunk still starts at t
+
+
 def test_statistics_cover_every_training_store(tmp_path):
     a = EpisodeStore.open(make_store(tmp_path / "a.zarr", episodes=2, seed=1))
     b = EpisodeStore.open(make_store(tmp_path / "b.zarr", episodes=2, seed=2))
@@ -126,6 +139,16 @@ def test_augmentation_shifts_by_at_most_the_padding_and_is_seeded():
     torch.testing.assert_close(train.augment(images), out)
     unshifted = train.augment(images, pad=0)  # the quick preset: colour jitter only
     assert (unshifted[:, 0].amax(2).argmax(1) == 60).all()
+
+
+def test_augmentation_gives_the_frames_of_a_history_one_draw():
+    images = torch.zeros(16, 3, 128, 128, 3, dtype=torch.uint8)
+    images[:, :, 60:68, 60:68] = 255
+    images[:, :, :, :, 1] = 90
+    out = train.augment(images)
+    assert out.shape == (16, 3, 3, 128, 128)
+    torch.testing.assert_close(out[:, 1:], out[:, :1].expand(-1, 2, -1, -1, -1))  # same shift and jitter
+    assert len(out[:, 0, 1, 0, 0].unique()) > 3  # but different across samples
 
 
 # --- training ---------------------------------------------------------------------------------

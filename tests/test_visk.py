@@ -40,6 +40,23 @@ def test_every_modality_combination_gives_a_chunk(modalities):
     assert torch.isfinite(out).all() and out.abs().max() <= 1
 
 
+def test_history_policy_reads_every_step_of_its_history():
+    torch.manual_seed(0)
+    config = visk.make_config("quick-h3", "cam,wrist,skin")
+    policy = visk.Policy(config).eval()
+    assert policy.trunk.pos.shape[1] == 3 * 5 + 1
+    steps = [fake_obs(policy, 2, seed=s) for s in range(3)]
+    obs = {k: torch.stack([s[k] for s in steps], dim=1) for k in steps[0]}
+    out = policy(obs)
+    assert out.shape == (2, schema.CHUNK, schema.ACTION_DIM)
+    older = {k: v.clone() for k, v in obs.items()}
+    older[schema.SKIN][:, 0] += 300  # only the oldest step's skin
+    assert not torch.allclose(policy(older), out)
+    # a checkpoint config from before the history field still builds the one-step policy
+    old = {k: v for k, v in visk.make_config("quick", "cam").items() if k != "history"}
+    assert visk.Policy(old).history == 1
+
+
 def test_paper_preset_has_the_reference_size():
     policy = visk.Policy(visk.make_config("paper", "cam,wrist,skin"))
     count = lambda m: sum(p.numel() for p in m.parameters())
@@ -162,6 +179,26 @@ def test_runner_subtracts_the_skin_baseline_taken_at_reset():
     # without a baseline the raw offset reaches the network and changes the action
     runner.reset(readings)
     assert not np.allclose(runner.act(shifted), a, atol=1e-5)
+
+
+def test_runner_with_history_repeats_the_first_step_until_it_has_seen_enough():
+    torch.manual_seed(0)
+    policy = visk.Policy(visk.make_config("quick-h3", "cam,skin")).eval()
+    frames = [frame_obs(policy.config["keys"], seed=s) for s in range(4)]
+    runner = visk.Runner(policy, k=0.0)
+    runner.reset(np.stack([frames[0][schema.SKIN]] * 5))
+    inputs = [runner._inputs(f) for f in frames]
+
+    def direct(steps):  # the chunk's first action for an explicit history, in data units
+        obs = {k: torch.stack([inputs[i][k] for i in steps], dim=1) for k in inputs[0]}
+        return policy.predict(obs)[0].numpy()
+
+    np.testing.assert_allclose(runner.act(frames[0]), direct([0, 0, 0])[0], atol=1e-5)
+    runner.act(frames[1])
+    runner.act(frames[2])
+    # k = 0 averages every past chunk's word on now equally; the newest sees steps 1, 2, 3
+    words = [direct([0, 0, 0])[3], direct([0, 0, 1])[2], direct([0, 1, 2])[1], direct([1, 2, 3])[0]]
+    np.testing.assert_allclose(runner.act(frames[3]), np.mean(words, axis=0), atol=1e-5)
 
 
 def test_runner_without_readings_baselines_on_the_first_act():

@@ -39,10 +39,12 @@ def plug_store(tmp_path_factory):
     return out
 
 
-@pytest.mark.parametrize("task", ["usb", "card"])  # book episodes take 20-55 s: tests/test_expert_book.py
-def test_each_task_records_and_round_trips(tmp_path, task):
+# Book: a demo takes 200-500 steps of a solver-heavy row and its expert is at 3/5, so the root seed is
+# one whose second attempt succeeds (seed 0 needs four): about two minutes instead of four.
+@pytest.mark.parametrize("task, seed", [("usb", 0), ("card", 0), ("book", 1)])
+def test_each_task_records_and_round_trips(tmp_path, task, seed):
     out = tmp_path / f"{task}.zarr"
-    result = rec("--task", task, "--episodes", 1, "--quick", "--out", out)
+    result = rec("--task", task, "--episodes", 1, "--quick", "--seed", seed, "--out", out)
     assert result.exit_code == 0, result.output
     store = EpisodeStore.open(out)
     assert len(store) == 1 and store.attrs["task"] == task

@@ -225,7 +225,7 @@ def main(
     start, rows = 0, []
     if resume and last.exists():
         ckpt = torch.load(last, map_location="cpu", weights_only=True)  # RNG states must stay on the CPU
-        if ckpt["config"] != config:
+        if visk.complete_config(ckpt["config"]) != config:
             raise typer.BadParameter(f"{last} was trained with another model config; choose another --out",
                                      param_hint="--resume")
         if len(ckpt["rng"]) != world:

@@ -231,6 +231,12 @@ def make_config(preset: str, modalities, digit_mode: str = "raw") -> dict:
             "keys": list(schema.modality_keys(modalities)), "digit_mode": digit_mode, "chunk": schema.CHUNK}
 
 
+def complete_config(config: dict) -> dict:
+    """A checkpoint's config with the preset fields it predates (added since it was written) at their defaults."""
+    defaults = {f.name: f.default for f in dataclasses.fields(Preset) if f.default is not dataclasses.MISSING}
+    return {**defaults, **config}
+
+
 class Policy(nn.Module):
     """obs dict (schema keys) -> (B, CHUNK, ACTION_DIM) actions.
 
@@ -242,9 +248,8 @@ class Policy(nn.Module):
 
     def __init__(self, config: dict):
         super().__init__()
-        self.config = dict(config)
-        # .get: checkpoints from before a field existed hold its default
-        p = Preset(**{f.name: config.get(f.name, f.default) for f in dataclasses.fields(Preset)})
+        self.config = config = complete_config(config)
+        p = Preset(**{f.name: config[f.name] for f in dataclasses.fields(Preset)})
         keys = config["keys"]
         self.cameras = [k for k in keys if k in schema.CAMERAS]
         self.digits = [k for k in keys if k in schema.DIGITS]

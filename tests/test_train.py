@@ -206,6 +206,19 @@ def test_resume_gives_the_same_weights_as_an_uninterrupted_run(store_path, tmp_p
     assert again.exit_code == 2 and "pass --resume" in again.output
 
 
+def test_a_run_from_before_a_preset_field_existed_resumes(store_path, tmp_path):
+    assert run_train(*train_args(store_path, tmp_path / "old", 10)).exit_code == 0
+    last = tmp_path / "old" / "checkpoints" / "last.pt"
+    ckpt = torch.load(last, weights_only=True)
+    ckpt["config"].pop("history")  # as written before observation history was added
+    torch.save(ckpt, last)
+    result = run_train(*train_args(store_path, tmp_path / "old", 20, "--resume"))
+    assert result.exit_code == 0, result.output
+    # a real change of model is still refused
+    other = run_train(*train_args(store_path, tmp_path / "old", 30, "--resume", "--preset", "quick-h3"))
+    assert other.exit_code == 2 and "another model config" in other.output
+
+
 def test_two_process_gloo_ddp(store_path, tmp_path):
     torchrun = shutil.which("torchrun") or pytest.skip("torchrun not on PATH")
     env = dict(os.environ, OMP_NUM_THREADS="1", PYTHONPATH=str(ROOT))

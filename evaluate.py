@@ -403,13 +403,14 @@ def reproduce(
             for seed in range(scope["seeds"]):
                 run_dir = root / "runs" / f"{task}_{'-'.join(mods)}_{scope['preset']}_s{seed}"
                 run_dirs.append(run_dir)
+                result = run_dir / "eval" / f"in-domain-held-out-skin{NEW_SKIN_TASKS.get(task, 0)}.json"
+                if result.exists():  # evaluated, so trained too: do not even reload its demos
+                    continue
                 stage(["train.py", "--data", str(store), "--modalities", ",".join(mods), "--preset", scope["preset"],
                        "--seed", str(seed), "--out", str(run_dir)] + (["--resume"] if run_dir.exists() else []),
                       f"train {run_dir.name}")
-                result = run_dir / "eval" / f"in-domain-held-out-skin{NEW_SKIN_TASKS.get(task, 0)}.json"
-                if not result.exists():
-                    stage(["evaluate.py", "run", "--ckpt", str(run_dir), "--workers", str(workers)],
-                          f"evaluate {run_dir.name}")
+                stage(["evaluate.py", "run", "--ckpt", str(run_dir), "--workers", str(workers)],
+                      f"evaluate {run_dir.name}")
     stage(["evaluate.py", "table", *map(str, run_dirs), "--plot", str(root / "table1.png")], "table")
     print(f"reproduce finished in {(time.time() - tic) / 60:.1f} min; outputs under {root}")
 

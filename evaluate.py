@@ -239,19 +239,26 @@ def out_of_10(r: dict) -> float:
 
 
 def table_one(results: list[dict]) -> tuple[str, dict]:
-    """Markdown Table I (in-domain, held-out configurations) and the cell values behind it."""
+    """Markdown Table I (in-domain, held-out configurations) and the cell values behind it.
+
+    Runs of different presets are never pooled: given several, each row names its preset.
+    """
     cells: dict[tuple, list[float]] = {}
+    base = {}  # row label -> the modalities the paper's row is looked up by
+    mixed = len({r.get("preset") for r in results}) > 1
     for r in results:
         if r["variation"] is None and r["configs"] == "held-out" and not r.get("ablate_skin"):
             mods = ",".join(m for m in r["modalities"] if m not in ("skin", "digit"))
-            cells.setdefault((r["tactile"], mods, r["task"]), []).append(out_of_10(r))
+            label = f"{mods} [{r.get('preset')}]" if mixed else mods
+            base[label] = mods
+            cells.setdefault((r["tactile"], label, r["task"]), []).append(out_of_10(r))
     tasks = [t for t in schema.TASKS if any(k[2] == t for k in cells)]
     rows = sorted({k[:2] for k in cells}, key=lambda k: (TACTILE_ROWS.index(k[0]), k[1]))
     lines = ["| tactile | modalities | " + " | ".join(f"{t} (sim)" for t in tasks) + " | " +
              " | ".join(f"{t} (paper)" for t in tasks) + " |",
              "|---|---|" + "---|" * (2 * len(tasks))]
     for tactile, mods in rows:
-        paper = PAPER_TABLE_I.get((tactile, mods))
+        paper = PAPER_TABLE_I.get((tactile, base[mods]))
         sim = [cell(cells.get((tactile, mods, t), [])) for t in tasks]
         ref = [(f"{paper[schema.TASKS.index(t)][0]:.1f} +- {paper[schema.TASKS.index(t)][1]:.1f}"
                 if paper and paper[schema.TASKS.index(t)] else "-") for t in tasks]

@@ -33,6 +33,15 @@ def test_table_one_layout_and_values():
     assert cells[("skin", "cam,wrist", "plug")] == [8.0, 9.0, 10.0]
 
 
+def test_table_one_never_pools_presets():
+    rs = [result("plug", ["cam", "wrist", "skin"], s, i) for i, s in enumerate((4, 3))]
+    rs += [dict(result("plug", ["cam", "wrist", "skin"], 1, 0), preset="quick-h3")]
+    text, cells = evaluate.table_one(rs)
+    assert cells[("skin", "cam,wrist [quick]", "plug")] == [4.0, 3.0]
+    assert cells[("skin", "cam,wrist [quick-h3]", "plug")] == [1.0]
+    assert "| skin | cam,wrist [quick-h3] | 1.0 +- 0.0 | 6.6 +- 1.5 |" in text  # the paper's row beside it
+
+
 def test_table_two_pairs_visk_with_vision_only():
     rs = [result("plug", ["cam", "wrist"], 1, 0, variation="color"),
           result("plug", ["cam", "wrist", "skin"], 6, 0, variation="color"),

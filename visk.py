@@ -3,9 +3,9 @@
 Read top to bottom: presets -> input preprocessing shared by training and deployment ->
 encoders -> causal trunk -> the Policy (normalisation inside) -> checkpoints -> Runner.
 
-One step of the policy sees one token per input: [cameras..., skin, digits..., proprio], for each of
-the last `history` control steps (oldest first; BAKU's observation history; 1: the current step only), then the
-learnable ACTION token. The trunk is causal, so only the action token (last) sees every input; its
+One step of the policy sees one token per input: [cameras..., skin, digits..., proprio], for each
+of the last `history` control steps (oldest first; BAKU's observation history; 1: the current step
+only), then the learnable ACTION token. The trunk is causal, so only the action token (last) sees every input; its
 output feeds an MLP head that predicts the next CHUNK actions, starting at the current step.
 """
 from __future__ import annotations
@@ -60,7 +60,8 @@ PRESETS = {
                     batch_size=16, steps=2000, checkpoint_every=500, eval_every=250, shift=0),
 }
 # With an observation history: a search that follows a path (a spiral, a sweep) depends on where along
-# the path the hand is, which one observation does not show (RESULTS.md); three steps show the motion.
+# the path the hand is, which one observation does not show; three steps show the motion. At the quick
+# budget it did not help (plug, seed 0: 1 vs 1 of 10, RESULTS.md) and trains ~2.5x slower.
 PRESETS["quick-h3"] = dataclasses.replace(PRESETS["quick"], history=3)
 
 

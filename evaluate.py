@@ -70,10 +70,11 @@ def rollout(job: dict) -> dict:
     from sim import make_env
 
     torch.set_num_threads(1)  # one core per worker; workers are the parallelism
-    key = (job["ckpt"], job["sensors"], job["variation"], job["skin_instance"])
+    key = (job["ckpt"], job["sensors"], job["variation"], job["skin_instance"], job["ensemble_k"])
     if _WORKER.get("key") != key:
         _WORKER.clear()
-        _WORKER.update(key=key, runner=visk.Runner(job["ckpt"]),
+        _WORKER.update(key=key, runner=visk.Runner(job["ckpt"], k=visk.ENSEMBLE_K if job["ensemble_k"] is None
+                                                       else job["ensemble_k"]),
                        env=make_env(job["task"], sensors=job["sensors"], variation=job["variation"],
                                     camera_hz=EVAL_CAMERA_HZ, skin_instance=job["skin_instance"]))
     runner, env = _WORKER["runner"], _WORKER["env"]
@@ -161,6 +162,9 @@ def run(
     max_steps: int = typer.Option(None, help="cap each episode at N control steps [default: the task's limit]"),
     ablate_skin: bool = typer.Option(False, help="feed a skin policy its reset reading at every step, to test "
                                                  "whether it uses touch (kept out of the tables)"),
+    ensemble_k: float = typer.Option(None, help="temporal smoothing: weights exp(-k i), i = 0 the oldest chunk's "
+                                     "word [default: the paper's k, visk.ENSEMBLE_K, which blends all ten nearly "
+                                     "equally]; a negative k follows the newest (a diagnostic, kept out of the tables)"),
 ):
     info = checkpoint_info(ckpt)
     from sim.tasks import TASKS
@@ -185,10 +189,11 @@ def run(
     skin_instance = NEW_SKIN_TASKS.get(task, 0) if skin_instance is None else skin_instance
     out_dir = Path(info["run_dir"]) / "eval"
     name = name or "-".join([variation or "in-domain", configs] + ([f"s{config_seed}"] if configs == "random" else [])
-                            + [f"skin{skin_instance}"] + (["ablate-skin"] if ablate_skin else []))
+                            + [f"skin{skin_instance}"] + (["ablate-skin"] if ablate_skin else [])
+                            + ([f"k{ensemble_k:g}"] if ensemble_k is not None else []))
     jobs = [{"ckpt": info["path"], "task": task, "sensors": info["sensors"], "variation": variation,
              "skin_instance": skin_instance, "config_id": cid, "config": cfg,
-             "max_steps": max_steps or TASKS[task].max_steps, "ablate_skin": ablate_skin,
+             "max_steps": max_steps or TASKS[task].max_steps, "ablate_skin": ablate_skin, "ensemble_k": ensemble_k,
              "seed": int(np.random.SeedSequence([RANDOM_CONFIG_SEED_BASE, cid, config_seed]).generate_state(1)[0]),
              "video": str(out_dir / f"{name}-cfg{cid}.mp4") if i < video else None}
             for i, (cid, cfg) in enumerate(configs_for(task, configs, episodes, config_seed))]
@@ -206,7 +211,8 @@ def run(
     summary = {"task": task, "tactile": tactile_of(info["modalities"]), "modalities": info["modalities"],
                "preset": info["preset"], "train_seed": info["train_seed"], "variation": variation, "configs": configs,
                "config_seed": config_seed if configs == "random" else None, "skin_instance": skin_instance,
-               "max_steps": jobs[0]["max_steps"], "ablate_skin": ablate_skin, "checkpoint": info["path"], "episodes": len(results), "successes": sum(r["success"] for r in results),
+               "max_steps": jobs[0]["max_steps"], "ablate_skin": ablate_skin,
+               "ensemble_k": ensemble_k, "checkpoint": info["path"], "episodes": len(results), "successes": sum(r["success"] for r in results),
                "results": results}
     out_dir.mkdir(parents=True, exist_ok=True)
     tmp = out_dir / f".{name}.json.tmp"
@@ -238,6 +244,11 @@ def out_of_10(r: dict) -> float:
     return 10.0 * r["successes"] / r["episodes"]
 
 
+def diagnostic(r: dict) -> bool:
+    """A run that changed the policy's inputs or execution to test it: never a table cell."""
+    return bool(r.get("ablate_skin")) or r.get("ensemble_k") is not None
+
+
 def table_one(results: list[dict]) -> tuple[str, dict]:
     """Markdown Table I (in-domain, held-out configurations) and the cell values behind it.
 
@@ -247,7 +258,7 @@ def table_one(results: list[dict]) -> tuple[str, dict]:
     base = {}  # row label -> the modalities the paper's row is looked up by
     mixed = len({r.get("preset") for r in results}) > 1
     for r in results:
-        if r["variation"] is None and r["configs"] == "held-out" and not r.get("ablate_skin"):
+        if r["variation"] is None and r["configs"] == "held-out" and not diagnostic(r):
             mods = ",".join(m for m in r["modalities"] if m not in ("skin", "digit"))
             label = f"{mods} [{r.get('preset')}]" if mixed else mods
             base[label] = mods
@@ -270,7 +281,7 @@ def table_two(results: list[dict]) -> str:
     """Table II: each variation, tactile policy vs the matching vision-only one."""
     cells: dict[tuple, list[float]] = {}
     for r in results:
-        if r["configs"] == "held-out" and not r.get("ablate_skin"):
+        if r["configs"] == "held-out" and not diagnostic(r):
             cells.setdefault((r["task"], r["variation"] or "in-domain", r["tactile"]), []).append(out_of_10(r))
     variations = sorted({k[:2] for k in cells if k[1] != "in-domain"})
     if not variations:
@@ -333,7 +344,8 @@ def compare_sensors(task: str = typer.Option(..., help="plug or usb"),
 
     groups: dict[str, list[float]] = {}
     for r in load_results(runs):
-        if r["task"] != task or r["variation"] is not None or r["configs"] != "held-out" or r["tactile"] == "none":
+        if r["task"] != task or r["variation"] is not None or r["configs"] != "held-out" or r["tactile"] == "none" \
+                or diagnostic(r):
             continue
         label = "AnySkin"
         if r["tactile"] == "digit":

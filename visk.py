@@ -322,6 +322,9 @@ def load_policy(path, device="cpu") -> Policy:
 
 
 # --- deployment: 10 Hz loop with ACT-style temporal ensembling ------------------------------
+ENSEMBLE_K = 0.01  # the paper's temporal smoothing (ACT): every chunk's word on now counts nearly equally
+
+
 class TemporalEnsemble:
     """Blend every chunk's prediction for the current step, weights exp(-k i), i = 0 the OLDEST.
 
@@ -329,7 +332,7 @@ class TemporalEnsemble:
     marks real predictions explicitly; a genuinely zero action is still a prediction.
     """
 
-    def __init__(self, chunk: int = schema.CHUNK, action_dim: int = schema.ACTION_DIM, k: float = 0.01):
+    def __init__(self, chunk: int = schema.CHUNK, action_dim: int = schema.ACTION_DIM, k: float = ENSEMBLE_K):
         self.k = k
         self.history = np.zeros((chunk, chunk, action_dim))
         self.filled = np.zeros(chunk, dtype=bool)
@@ -356,7 +359,7 @@ class Runner:
     None, the first skin reading act() sees becomes the baseline.
     """
 
-    def __init__(self, policy: Policy | str | Path, k: float = 0.01, device: str = "cpu"):
+    def __init__(self, policy: Policy | str | Path, k: float = ENSEMBLE_K, device: str = "cpu"):
         self.policy = policy.to(device).eval() if isinstance(policy, Policy) else load_policy(policy, device)
         self.device = device
         self.keys = self.policy.config["keys"]

@@ -65,3 +65,10 @@ def test_skin_ablation_feeds_the_reset_reading_and_is_named_apart(tiny_run):
     assert result.exit_code == 0, result.output
     summary = json.loads((tiny_run / "eval" / "in-domain-held-out-skin0-ablate-skin.json").read_text())
     assert summary["ablate_skin"] is True and summary["results"][0]["steps"] == 3
+
+
+def test_other_smoothing_is_recorded_and_named_apart(tiny_run):
+    result = evaluate_run("--ckpt", tiny_run, "--episodes", 1, "--max-steps", 2, "--ensemble-k", -10)
+    assert result.exit_code == 0, result.output
+    summary = json.loads((tiny_run / "eval" / "in-domain-held-out-skin0-k-10.json").read_text())
+    assert summary["ensemble_k"] == -10.0 and evaluate.diagnostic(summary)

@@ -25,6 +25,7 @@ def test_table_one_layout_and_values():
     rs += [result("card", ["cam", "wrist", "skin"], 5, 0, episodes=5)]  # 5/5 counts as 10/10
     rs += [result("plug", ["cam", "wrist", "skin"], 0, 0, variation="color")]  # not in Table I
     rs += [dict(result("plug", ["cam", "wrist", "skin"], 0, 3), ablate_skin=True)]  # a diagnostic, not a seed
+    rs += [dict(result("plug", ["cam", "wrist", "skin"], 0, 4), ensemble_k=-10.0)]  # so is other smoothing
     text, cells = evaluate.table_one(rs)
     lines = text.splitlines()
     assert lines[0].startswith("| tactile | modalities | plug (sim) | card (sim) | plug (paper) | card (paper)")
@@ -77,3 +78,23 @@ def test_corrupt_checkpoint_is_a_usage_error(tmp_path):
     bad.write_bytes(b"not a checkpoint")
     out = CliRunner().invoke(evaluate.app, ["run", "--ckpt", str(bad)])
     assert out.exit_code == 2 and "not a readable checkpoint" in out.output
+
+
+def test_compare_sensors_pools_seeds_and_leaves_out_diagnostics(tmp_path):
+    import torch
+
+    ckpt = tmp_path / "digit.pt"
+    torch.save({"config": {"digit_mode": "first"}}, ckpt)
+    rows = [result("plug", ["cam", "wrist", "skin"], 6, 0), result("plug", ["cam", "wrist", "skin"], 4, 1),
+            dict(result("plug", ["cam", "wrist", "skin"], 0, 2), ablate_skin=True),
+            dict(result("plug", ["cam", "wrist", "digit"], 2, 0), checkpoint=str(ckpt)),
+            result("plug", ["cam", "wrist"], 9, 0)]  # no touch: not a sensor
+    for i, r in enumerate(rows):
+        (tmp_path / f"r{i}" / "eval").mkdir(parents=True)
+        (tmp_path / f"r{i}" / "eval" / "x.json").write_text(json.dumps(r))
+    out = CliRunner().invoke(evaluate.app, ["compare-sensors", "--task", "plug",
+                                            *[str(tmp_path / f"r{i}") for i in range(len(rows))]])
+    assert out.exit_code == 0, out.output
+    assert "| AnySkin, cam,wrist | 5.0 +- 1.4 |" in out.output
+    assert "| DIGIT (minus first frame), cam,wrist | 2.0 +- 0.0 |" in out.output
+    assert "cam,wrist: AnySkin 5.0 vs best DIGIT 2.0: +150%" in out.output

@@ -80,6 +80,7 @@ def rollout(job: dict) -> dict:
     runner, env = _WORKER["runner"], _WORKER["env"]
     tic, steps, failure, success = time.time(), 0, None, False
     closest = np.inf  # m: the held object's smallest excess over its hole or slot edge at the face (plug, usb, card)
+    deepest = -np.inf  # m: and how far in it got (a rollout can line up and still never be pushed home)
     frames = [] if job["video"] else None
     try:
         obs, _ = env.reset(config=job["config"], seed=job["seed"])
@@ -101,13 +102,15 @@ def rollout(job: dict) -> dict:
                 m = env.task.scene.measure()
                 if m["depth"] > -AT_FACE:
                     closest = min(closest, m["outside"])
+                deepest = max(deepest, m["depth"])
             done = terminated or truncated or steps >= job["max_steps"]
         success, failure = info["success"], info["failure"] or (None if info["success"] else "timeout")
     except (ValueError, FloatingPointError, RuntimeError) as e:  # a blow-up is this episode's failure
         failure = f"error: {e}"
     result = {"config_id": job["config_id"], "seed": job["seed"], "success": bool(success), "failure": failure,
               "steps": steps, "wall_s": round(time.time() - tic, 2),
-              "closest_mm": round(closest * 1000, 2) if np.isfinite(closest) else None}
+              "closest_mm": round(closest * 1000, 2) if np.isfinite(closest) else None,
+              "deepest_mm": round(deepest * 1000, 2) if np.isfinite(deepest) else None}
     if frames:
         from data.video import write_episode_video
 

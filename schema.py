@@ -13,9 +13,8 @@ DEMO_COUNTS = {"plug": 96, "usb": 98, "card": 90, "book": 172}  # the paper's de
 
 # --- clocks (Hz) -------------------------------------------------------------------
 CONTROL_HZ = 10  # policy and action rate; every stored array is indexed by this step
-CAMERA_HZ = 30
+CAMERA_HZ = 30  # also the DIGITs' rate: the workcell renders every image stream, gels included, together
 SKIN_HZ = 100
-DIGIT_HZ = 30
 PHYSICS_HZ = 240  # PyBullet step; sim/ adds substeps on top
 
 # --- cameras -----------------------------------------------------------------------
@@ -89,8 +88,8 @@ def parse_sensors(text: str) -> tuple[str, ...]:
     return tuple(s for s in SENSORS if s in names)
 
 
-def data_keys(sensors, camera_hz: int = CAMERA_HZ, skin_hz: int = SKIN_HZ, digit_hz: int = DIGIT_HZ):
-    """Every array under data/ for a recording: key -> (per-step shape, dtype)."""
+def data_keys(sensors, camera_hz: int = CAMERA_HZ, skin_hz: int = SKIN_HZ):
+    """Every array under data/ for a recording: key -> (per-step shape, dtype). DIGIT frames come at camera_hz."""
     keys = {"action": ((ACTION_DIM,), "float32"), "proprio": ((PROPRIO_DIM,), "float32")}
     for cam in CAMERAS:
         keys[cam] = ((window(camera_hz),) + IMAGE_SHAPE, "uint8")
@@ -98,5 +97,5 @@ def data_keys(sensors, camera_hz: int = CAMERA_HZ, skin_hz: int = SKIN_HZ, digit
         keys[SKIN] = ((window(skin_hz), SKIN_DIM), "float32")
     if "digit" in sensors:
         for d in DIGITS:
-            keys[d] = ((window(digit_hz),) + DIGIT_SHAPE, "uint8")
+            keys[d] = ((window(camera_hz),) + DIGIT_SHAPE, "uint8")
     return keys

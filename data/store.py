@@ -61,13 +61,13 @@ class EpisodeStore:
     # --- creating and opening -------------------------------------------------------
     @classmethod
     def create(cls, path, task: str, sensors=("skin",), camera_hz: int = schema.CAMERA_HZ,
-               skin_hz: int = schema.SKIN_HZ, digit_hz: int = schema.DIGIT_HZ, attrs: dict | None = None):
+               skin_hz: int = schema.SKIN_HZ, attrs: dict | None = None):
         if task not in schema.TASKS:
             raise StoreError(f"unknown task {task!r}; allowed: {', '.join(schema.TASKS)}")
         sensors = tuple(s for s in schema.SENSORS if s in sensors)
         if Path(path).exists():
             raise StoreError(f"{path} already exists; open it to append, or choose another path")
-        keys = schema.data_keys(sensors, camera_hz, skin_hz, digit_hz)
+        keys = schema.data_keys(sensors, camera_hz, skin_hz)
         root = zarr.open_group(zarr.storage.LocalStore(str(path)), mode="w-", zarr_format=3)
         data, meta = root.create_group("data"), root.create_group("meta")
         for key, (shape, dtype) in keys.items():
@@ -85,7 +85,7 @@ class EpisodeStore:
             "created": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
             "task": task,
             "sensors": list(sensors),
-            "rates": {"control": schema.CONTROL_HZ, "camera": camera_hz, "skin": skin_hz, "digit": digit_hz},
+            "rates": {"control": schema.CONTROL_HZ, "camera": camera_hz, "skin": skin_hz, "digit": camera_hz},
             "cameras": list(schema.CAMERAS),
             "keys": {k: [list(s), d] for k, (s, d) in keys.items()},
             "num_episodes": 0,

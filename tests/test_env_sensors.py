@@ -22,6 +22,7 @@ def test_digit_stream_shapes_and_determinism():
     for obs in a:
         for d in schema.DIGITS:
             assert obs[d].shape == (1,) + schema.DIGIT_SHAPE and obs[d].dtype == np.uint8
+            assert obs[d].shape == schema.data_keys(("digit",), camera_hz=10)[d][0]  # what a store expects
         assert "skin" not in obs
     for oa, ob in zip(a, b):
         for key in oa:

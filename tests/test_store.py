@@ -61,7 +61,7 @@ def test_plain_zarr_sees_the_documented_layout(tmp_path):
     root = zarr.open_group(str(tmp_path / "s.zarr"), mode="r")
     assert root["data/wrist"].shape == (7 + 8 + 9, 1, 128, 128, 3)
     assert list(root["meta/episode_ends"][:]) == [7, 15, 24]
-    assert root.attrs["rates"] == {"control": 10, "camera": 10, "skin": 100, "digit": 30}
+    assert root.attrs["rates"] == {"control": 10, "camera": 10, "skin": 100, "digit": 10}
     assert json.loads(str(root["meta/info"][2])) == {"config": {"x": 0.2}}
 
 

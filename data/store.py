@@ -10,7 +10,7 @@ Layout (replay-buffer convention: time on axis 0, all episodes concatenated)::
         cam1..3   (T, Wc, 128, 128, 3)  uint8     Wc = camera_hz / 10 frames per control step
         wrist     (T, Wc, 128, 128, 3)  uint8
         skin      (T, 10, 15)           float32   100 Hz readings, 10 per control step (uT)
-        digit_*   (T, Wd, 128, 128, 3)  uint8     only when DIGIT was recorded
+        digit_*   (T, Wc, 128, 128, 3)  uint8     only when DIGIT was recorded (rendered with the cameras)
       meta/
         episode_ends   (E,)  int64   cumulative end step of each episode
         seed           (E,)  int64

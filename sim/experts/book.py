@@ -6,6 +6,8 @@ a controlled force (by lag: the impedance arm presses with stiffness x lead) and
 friction at the fingertips pivots the book about its bottom front edge. The squeezed row (sim/tasks/book.py)
 holds the book at the tilt it was left at, so they open, reach the open fingers round the part of the book
 that now stands in front of its neighbours, close, lift its bottom edge over the lip and pull it out.
+If the fingers close on nothing (the book fell back upright when they let go of its top), they rise, press
+and drag again, further this time.
 
 Measured (held-out configs): a press below ~5 N, or with the hard finger plates, slides over the top without
 tilting it; dragged at 3 cm/s the controller's damping ate the lead and the press, and the tips slipped.
@@ -28,7 +30,9 @@ HOVER = 15 * MM  # approach height over the estimated top
 TOUCH_LAG = 0.6 * MM  # blocked this far behind a downward command: landed on the top
 PRESS = 10.0  # N: below ~5 N the plates slide over the top without tilting the book
 DRAG_SPEED = 0.02  # m/s towards the robot while pressing
-DRAG = 75 * MM  # drag the top this far in front of the spine: ~18-22 deg of tilt, held by the neighbours
+# Drag the top this far in front of the spine: ~27 deg of tilt, which the neighbours hold. At 75 mm (~22 deg)
+# and 85 mm (~23 deg) held-out book 2 fell back upright when the fingers let go of its top.
+DRAG = 95 * MM
 OPEN_LIFT = 5 * MM  # rise while opening, so the fingers leave the top cleanly
 # Where the open fingers close on a tilted book: in front of the neighbours (whose spines are at the rack
 # front) and below the tilted top, for any tilt from ~12 to ~30 deg.
@@ -38,6 +42,9 @@ REACH_SPEED = 0.03  # m/s: the open fingers straddle the book with ~10 mm a side
 CLOSED_ON = 1.0 * MM  # opening above the book's thickness at which the fingers have closed on it
 LIFT = 15 * MM  # first lift the book's bottom edge over the lip, then pull it out
 PULL = np.array([-0.22, 0.0, 0.05])  # m: out of the rack and up
+EMPTY = 5 * MM  # closed this far narrower than the book: the fingers hold nothing
+REDRAG = 5 * MM  # each retry drags this much further (a steeper tilt the neighbours hold better; ~34 deg topples)
+RETRIES = 2
 class BookExpert(Expert):
     def reset(self, obs, info) -> None:
         """The one look: the red book's spine and top, to a few millimetres."""
@@ -52,6 +59,7 @@ class BookExpert(Expert):
         self.press_x = self.spine + PRESS_AT
         self.y = seen[1]
         self.phase, self.grip = "approach", 1.0
+        self.drag, self.retries = DRAG, 0
         self.mark = None  # TCP where the current phase began
 
     def act(self, obs) -> np.ndarray:
@@ -70,10 +78,10 @@ class BookExpert(Expert):
             if landed:
                 self.phase = "pivot"
         if self.phase == "pivot":
-            goal, speed, press = np.array([self.spine - DRAG, self.y, tcp[2]]), DRAG_SPEED, PRESS
+            goal, speed, press = np.array([self.spine - self.drag, self.y, tcp[2]]), DRAG_SPEED, PRESS
             if not self.touch:  # open loop: along the estimated top, as deep as it believes it presses
                 goal[2], press = self.top + FINGER_BOTTOM - PRESS / STIFFNESS_POS, None
-            if tcp[0] < self.spine - DRAG + 1 * MM:
+            if tcp[0] < self.spine - self.drag + 1 * MM:
                 self.phase, self.mark = "open", tcp.copy()
         if self.phase == "open":
             self.grip, goal, speed = 0.0, self.mark + [0, 0, OPEN_LIFT], prm.contact_speed
@@ -88,6 +96,12 @@ class BookExpert(Expert):
             self.grip, goal, speed = 1.0, tcp, prm.contact_speed
             if w.opening() < self.thick + CLOSED_ON:
                 self.phase, self.mark = "lift", tcp.copy()
+        if self.phase in ("lift", "pull") and w.opening() < self.thick - EMPTY and self.retries < RETRIES:
+            self.phase, self.retries, self.drag = "retreat", self.retries + 1, self.drag + REDRAG  # holds nothing
+        if self.phase == "retreat":  # straight up in front of the spines, then over the top again
+            goal, speed = np.array([*tcp[:2], hover[2]]), REACH_SPEED
+            if tcp[2] > hover[2] - 1 * MM:
+                self.phase = "approach"
         if self.phase == "lift":
             goal, speed = self.mark + [0, 0, LIFT], REACH_SPEED
             if tcp[2] > self.mark[2] + LIFT - 1 * MM:

@@ -80,7 +80,7 @@ def rollout(job: dict) -> dict:
     runner, env = _WORKER["runner"], _WORKER["env"]
     tic, steps, failure, success = time.time(), 0, None, False
     closest = np.inf  # m: the held object's smallest excess over its hole or slot edge at the face (plug, usb, card)
-    deepest = -np.inf  # m: and how far in it got (a rollout can line up and still never be pushed home)
+    deepest = -np.inf  # m: and how deep it got while lined up (a rollout can line up and never be pushed home)
     frames = [] if job["video"] else None
     try:
         obs, _ = env.reset(config=job["config"], seed=job["seed"])
@@ -102,7 +102,8 @@ def rollout(job: dict) -> dict:
                 m = env.task.scene.measure()
                 if m["depth"] > -AT_FACE:
                     closest = min(closest, m["outside"])
-                deepest = max(deepest, m["depth"])
+                if m["outside"] <= env.task.scene.tol:  # in line with the holes, not down beside the fixture
+                    deepest = max(deepest, m["depth"])
             done = terminated or truncated or steps >= job["max_steps"]
         success, failure = info["success"], info["failure"] or (None if info["success"] else "timeout")
     except (ValueError, FloatingPointError, RuntimeError) as e:  # a blow-up is this episode's failure

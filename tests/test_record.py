@@ -39,8 +39,9 @@ def plug_store(tmp_path_factory):
     return out
 
 
-# Book: a demo takes 200-500 steps of a solver-heavy row and its expert is at 3/5, so the root seed is
-# one whose second attempt succeeds (seed 0 needs four): about two minutes instead of four.
+# Book: a demo takes 200-500 steps of a solver-heavy row and a failed attempt costs as much again, so the
+# test records from a root seed that keeps it to about two minutes (1; with the 3/5 expert of session 3,
+# seed 0 needed four attempts).
 @pytest.mark.parametrize("task, seed", [("usb", 0), ("card", 0), ("book", 1)])
 def test_each_task_records_and_round_trips(tmp_path, task, seed):
     out = tmp_path / f"{task}.zarr"

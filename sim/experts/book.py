@@ -45,6 +45,8 @@ PULL = np.array([-0.22, 0.0, 0.05])  # m: out of the rack and up
 EMPTY = 5 * MM  # closed this far narrower than the book: the fingers hold nothing
 REDRAG = 5 * MM  # each retry drags this much further (a steeper tilt the neighbours hold better; ~34 deg topples)
 RETRIES = 2
+
+
 class BookExpert(Expert):
     def reset(self, obs, info) -> None:
         """The one look: the red book's spine and top, to a few millimetres."""

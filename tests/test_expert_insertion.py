@@ -6,6 +6,7 @@ from sim.env import make_env
 from sim.expert import run_episode
 from sim.experts import make_expert
 from sim.experts.insertion import Spiral, spiral_point
+from sim.tasks.geom import MM
 from sim.probe import balanced_accuracy, fit_logistic
 
 # Two configurations per task that the full expert solves quickly (a small estimate error): the test checks
@@ -87,3 +88,43 @@ def test_probe_logistic_regression_separates_and_scores():
     assert balanced_accuracy(y, predict(x)) > 0.9
     assert balanced_accuracy(y, np.zeros(400, bool)) == 0.5
     assert np.isnan(balanced_accuracy(np.ones(5, bool), np.ones(5, bool)))
+
+
+def test_usb_search_lifts_when_held_back_sideways():
+    """A shell held back by more than the usb drag force (a rim edge) is lifted off, not dragged on into the rim."""
+    env = make_env("usb", sensors=(), camera_hz=0)
+    obs, info = env.reset(config=env.task.sample_config(np.random.default_rng(0)), seed=0)
+    expert = make_expert(env, seed=0)
+    expert.reset(obs, info)
+    tcp = env.world.tcp_pose()[0]
+    expert._start_search(tcp)
+    free = tcp + [0.1 * MM, 0.0, 0.0]  # a free arm's lag
+    expert._search_step(tcp, free)
+    assert expert.phase == "search"
+    expert._search_step(tcp, tcp + [1.0 * MM, 0.0, 0.0])  # 8 N sideways against the 3.5 N usb allows
+    assert expert.phase == "lift"
+    env.close()
+
+
+def test_usb_search_takes_a_small_dip_below_the_face_for_the_port():
+    """The dip is measured from the height the shell has been riding at, not from the first touch."""
+    env = make_env("usb", sensors=(), camera_hz=0)
+    obs, info = env.reset(config=env.task.sample_config(np.random.default_rng(0)), seed=0)
+    expert = make_expert(env, seed=0)
+    expert.reset(obs, info)
+    tcp = env.world.tcp_pose()[0]
+    expert._start_search(tcp - [0, 0, 0.1 * MM])  # first touch 0.1 mm lower than the shell then rides
+    for _ in range(5):
+        expert._search_step(tcp, tcp)
+    assert expert.phase == "search"
+    expert._search_step(tcp - [0, 0, 0.08 * MM], tcp)  # above the first touch, below the face by more than the dip
+    assert expert.phase == "insert"
+    env.close()
+
+
+def test_usb_expert_inserts_where_dragging_on_forced_the_rim():
+    """Seed 37: the shell half over the port, dragged on at a rim edge, went 0.53 mm deep before the drag limit."""
+    env = make_env("usb", sensors=(), camera_hz=0)
+    r = run_episode(env, env.task.sample_config(np.random.default_rng(37)), 37)
+    env.close()
+    assert r["success"], f"{r['failure']} after {r['steps']} steps"

@@ -24,18 +24,22 @@ from sim.world import STIFFNESS_POS, matrix_to_rotvec, quat_to_matrix
 ABOVE = 8 * MM  # the descent starts this far above the estimated contact height
 TOUCH_SHEAR = 2.0  # N: a pad-shear change this big (vs the reset baseline) is a touch
 TOUCH_LAG = 1.0 * MM  # or the hand held back this far behind a downward command
-# How hard and how fast to feel around, per task, and how hard to push home. A usb shell's 12 mm wide tip
-# tilts into a port it half covers: dragged on at the plug's 8 N and 2 cm/s, or pushed home at 12 N while
-# tilted, it is forced into the port's rim (> 0.5 mm deep). A catch on the face (held back off the spiral)
-# is a rim edge hooking the sunk shell: usb lifts clear of it rather than pushing (measured 45/50 vs 43/50
-# with 5 N and pushing; 3 N, 6 N home).
-SEARCH = {"plug": dict(force=8.0, speed=0.02, push=12.0, lift_on_catch=False),
-          "usb": dict(force=3.0, speed=0.01, push=6.0, lift_on_catch=True)}  # N pressed, m/s along, N home
+# How to feel around, per task: N pressed, m/s along the spiral, N to push home; whether a catch on the face
+# (held back off the spiral) means lift; the most N the hand may be held back sideways before that counts as
+# a catch; how far below the face a dip starts the insertion, the face being the first touch (ride 0) or the
+# median of the last `ride` heights the hand slid at.
+# A usb shell's 12 mm wide tip tilts into a port it half covers: dragged on at the plug's 8 N and 2 cm/s, or
+# pushed home at 12 N while tilted, it is forced into the port's rim (> 0.5 mm deep); a catch is a rim edge
+# hooking the sunk shell, so usb lifts clear of it (45/50 vs 43/50 with 5 N and pushing). Dragged on at a rim
+# edge it went past 0.5 mm within two or three steps at 3-8 N sideways, and passed over ports with a 0.1 mm
+# dip that a first touch 0.1 mm low hid: the drag limit and the riding height took usb from 45/50 to 48/50
+# (seeds 0-49; 41/50 to 46/50 on seeds 1000-1049) and from 8/10 to 10/10 held-out.
+SEARCH = {"plug": dict(force=8.0, speed=0.02, push=12.0, lift_on_catch=False, drag=np.inf, dip=0.15 * MM, ride=0),
+          "usb": dict(force=3.0, speed=0.01, push=6.0, lift_on_catch=True, drag=3.5, dip=0.06 * MM, ride=5)}
 PITCH_PER_CLEARANCE = 1.4  # spiral pitch / clearance per side (1.8 let the noisy path miss holes)
 SEARCH_RADIUS = 10 * MM
 ON_TRACK = 1.0 * MM  # the spiral point only advances while the hand is this close to it
 CAUGHT_STEPS = 3  # this many steps held off the spiral: a pin edge may have caught on a hole's rim
-DIP = 0.15 * MM  # caught this far below the touch height: a pin tip is partly in a hole
 BACK_OFF = 0.3 * MM  # pushing in after a catch, first step back this far from the wall it hooked on
 LOCAL_RADIUS = 1.5 * MM  # a hooked pin that did not go in: feel around the spot out to this radius
 DROP = 1.5 * MM  # the hand this far below the touch height: the pins are going in
@@ -86,6 +90,7 @@ class InsertionExpert(Expert):
         style = SEARCH[self.env.task.name]
         self.search_force, self.search_speed, self.push_force = style["force"], style["speed"], style["push"]
         self.lift_on_catch = style["lift_on_catch"]
+        self.drag_lead, self.dip, self.ride = style["drag"] / STIFFNESS_POS, style["dip"], style["ride"]
         self.baseline = self._shear()
         self.phase = "approach"
         self.touch_z = None
@@ -131,7 +136,7 @@ class InsertionExpert(Expert):
             elif not self.touch and tcp[2] < self.goal[2] + 1 * MM:
                 self.phase = "push"  # no feel: lower onto the guess and push
         if self.phase == "search":
-            waypoint, speed, press = self._search_step(tcp)
+            waypoint, speed, press = self._search_step(tcp, target)
         if self.phase == "lift":
             waypoint, speed = np.array([*tcp[:2], self.lift_to]), prm.contact_speed
             if tcp[2] >= self.lift_to - 0.3 * MM:
@@ -158,8 +163,9 @@ class InsertionExpert(Expert):
         self.spiral = Spiral(tcp[:2].copy(), SEARCH_RADIUS)
         self.main = None  # the big spiral, kept while feeling around a catch
         self.caught = 0
+        self.face = []
 
-    def _search_step(self, tcp):
+    def _search_step(self, tcp, target):
         """Slide along the spiral, pressing lightly; a drop starts the insertion, a catch a push (usb: a lift)."""
         if tcp[2] < self.touch_z - DROP:
             self._start_insert(tcp, 0.0, hooked=False)
@@ -172,7 +178,12 @@ class InsertionExpert(Expert):
             point = self.spiral.point(self.pitch)
         else:
             self.caught += 1
-        dipped = tcp[2] < self.touch_z - DIP  # a pin tip partly in a hole
+        if np.linalg.norm((target - tcp)[:2]) > self.drag_lead:
+            self.caught = CAUGHT_STEPS
+        face = np.median(self.face[-self.ride:]) if self.ride and self.face else self.touch_z
+        dipped = tcp[2] < face - self.dip  # a pin tip partly in a hole
+        if abs(tcp[2] - self.touch_z) < 0.2 * MM and not dipped:
+            self.face.append(tcp[2])
         if self.caught >= CAUGHT_STEPS and not dipped and self.lift_on_catch:
             self._lift_and_skip(tcp)
             return np.array([*tcp[:2], self.lift_to]), self.params.contact_speed, None

@@ -90,36 +90,36 @@ def test_probe_logistic_regression_separates_and_scores():
     assert np.isnan(balanced_accuracy(np.ones(5, bool), np.ones(5, bool)))
 
 
-def test_usb_search_lifts_when_held_back_sideways():
-    """A shell held back by more than the usb drag force (a rim edge) is lifted off, not dragged on into the rim."""
+@pytest.fixture
+def usb_searching():
+    """A usb expert just after its first touch (at the reset pose, for the search rules alone), and its TCP."""
     env = make_env("usb", sensors=(), camera_hz=0)
     obs, info = env.reset(config=env.task.sample_config(np.random.default_rng(0)), seed=0)
     expert = make_expert(env, seed=0)
     expert.reset(obs, info)
-    tcp = env.world.tcp_pose()[0]
-    expert._start_search(tcp)
-    free = tcp + [0.1 * MM, 0.0, 0.0]  # a free arm's lag
-    expert._search_step(tcp, free)
-    assert expert.phase == "search"
-    expert._search_step(tcp, tcp + [1.0 * MM, 0.0, 0.0])  # 8 N sideways against the 3.5 N usb allows
-    assert expert.phase == "lift"
+    yield expert, env.world.tcp_pose()[0]
     env.close()
 
 
-def test_usb_search_takes_a_small_dip_below_the_face_for_the_port():
+def test_usb_search_lifts_when_held_back_sideways(usb_searching):
+    """A shell held back by more than the usb drag force (a rim edge) is lifted off, not dragged on into the rim."""
+    expert, tcp = usb_searching
+    expert._start_search(tcp)
+    expert._search_step(tcp, tcp + [0.1 * MM, 0.0, 0.0])  # a free arm's lag
+    assert expert.phase == "search"
+    expert._search_step(tcp, tcp + [1.0 * MM, 0.0, 0.0])  # 8 N sideways against the 3.5 N usb allows
+    assert expert.phase == "lift"
+
+
+def test_usb_search_takes_a_small_dip_below_the_face_for_the_port(usb_searching):
     """The dip is measured from the height the shell has been riding at, not from the first touch."""
-    env = make_env("usb", sensors=(), camera_hz=0)
-    obs, info = env.reset(config=env.task.sample_config(np.random.default_rng(0)), seed=0)
-    expert = make_expert(env, seed=0)
-    expert.reset(obs, info)
-    tcp = env.world.tcp_pose()[0]
+    expert, tcp = usb_searching
     expert._start_search(tcp - [0, 0, 0.1 * MM])  # first touch 0.1 mm lower than the shell then rides
     for _ in range(5):
         expert._search_step(tcp, tcp)
     assert expert.phase == "search"
     expert._search_step(tcp - [0, 0, 0.08 * MM], tcp)  # above the first touch, below the face by more than the dip
     assert expert.phase == "insert"
-    env.close()
 
 
 def test_usb_expert_inserts_where_dragging_on_forced_the_rim():

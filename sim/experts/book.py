@@ -7,7 +7,9 @@ friction at the fingertips pivots the book about its bottom front edge. The sque
 holds the book at the tilt it was left at, so they open, reach the open fingers round the part of the book
 that now stands in front of its neighbours, close, lift its bottom edge over the lip and pull it out.
 If the fingers close on nothing (the book fell back upright when they let go of its top), they rise, press
-and drag again, further this time.
+and drag again, further this time. They see which neighbours stand taller than the red book, so they hover
+above those and press a little to the side away from a taller one; if the landing is still felt under one
+finger only (that finger on a taller neighbour's edge), they rise and land again further from it.
 
 Measured (held-out configs): a press below ~5 N, or with the hard finger plates, slides over the top without
 tilting it; dragged at 3 cm/s the controller's damping ate the lead and the press, and the tips slipped.
@@ -19,14 +21,23 @@ from __future__ import annotations
 import numpy as np
 
 from sim.experts.common import Expert, commanded_pose, perturb_direction, step_toward
-from sim.experts.feel import lag
+from sim.experts.feel import lag, press_offset_y
 from sim.tasks.book import BOOK_FRONT, HEIGHT, THICK
 from sim.tasks.geom import MM, pose
 from sim.world import STIFFNESS_POS
 
 FINGER_BOTTOM = 10 * MM  # the finger bottoms below the TCP (the tips' lower edge, sim/robot.py)
 PRESS_AT = 8 * MM  # press the top this far behind the spine
-HOVER = 15 * MM  # approach height over the estimated top
+# Press this far to the side of a taller neighbour: the closed fingers are ~3 mm narrower than the book, so a
+# y error of a millimetre or two towards a taller neighbour puts a fingertip on its edge, and the press then
+# slides off that edge without tilting the red book (most of the failures on 50 random shelves). A shorter
+# neighbour is harmless: the fingers still land on the red book's top.
+AWAY_FROM_TALLER = 4 * MM
+# Landed on one finger only (on a taller neighbour's edge, the other finger above the red top): rise, move
+# this far away from that finger's side, and land again, at most STEPS_ASIDE times.
+STEP_ASIDE, STEPS_ASIDE = 3 * MM, 2
+ONE_FINGER = 7 * MM  # press centre this far off the TCP: one finger (10.5 mm off on a step; flat, < 2.5 mm)
+HOVER = 15 * MM  # approach height over the estimated top, or over a taller neighbour's
 TOUCH_LAG = 0.6 * MM  # blocked this far behind a downward command: landed on the top
 PRESS = 10.0  # N: below ~5 N the plates slide over the top without tilting the book
 DRAG_SPEED = 0.02  # m/s towards the robot while pressing
@@ -60,27 +71,50 @@ class BookExpert(Expert):
         self.spine = BOOK_FRONT + (seen[0] - book_pos[0])  # x of the spine (the rack front is known by eye too)
         self.press_x = self.spine + PRESS_AT
         self.y = seen[1]
+        left, right = self._neighbour_heights(scene)
+        # Pressed towards +y when only the -y neighbour is taller, the other way when only the +y one is.
+        self.press_y = self.y + AWAY_FROM_TALLER * (int(left > self.height) - int(right > self.height))
+        self.above = HOVER + max(0.0, left - self.height, right - self.height)  # hover clear of both neighbours
         self.phase, self.grip = "approach", 1.0
-        self.drag, self.retries = DRAG, 0
+        self.drag, self.retries, self.asides = DRAG, 0, 0
         self.mark = None  # TCP where the current phase began
+
+    def _neighbour_heights(self, scene) -> list[float]:
+        """Heights (m) of the books left (-y) and right of the red one, 0 at a row end (the ends are lower).
+
+        A 5-25 mm step between touching books is plain to see, unlike a position to a millimetre.
+        """
+        ys = {b: pose(self.world.client, body)[0][1] for b, body in scene.books.items()}
+        row = sorted(ys, key=ys.get)
+        i = row.index(scene.target)
+        return [HEIGHT[row[j]] * MM if 0 <= j < len(row) else 0.0 for j in (i - 1, i + 1)]
+
+    def _step_under_one_finger(self) -> int:
+        """+1 if only the +y finger feels the landing, -1 if only the -y one, else 0."""
+        offset = press_offset_y(self.world)
+        return 0 if abs(offset) < ONE_FINGER else int(np.sign(offset))
 
     def act(self, obs) -> np.ndarray:
         prm, w = self.params, self.world
         tcp = w.tcp_pose()[0]
         target, _ = commanded_pose(w)
         press = None
-        hover = np.array([self.press_x, self.y, self.top + FINGER_BOTTOM + HOVER])
+        hover = np.array([self.press_x, self.press_y, self.top + FINGER_BOTTOM + self.above])
         if self.phase == "approach":
             goal, speed = hover, prm.approach_speed
             if np.linalg.norm(tcp - hover) < 1 * MM:
                 self.phase = "descend"
         if self.phase == "descend":
-            goal, speed = np.array([self.press_x, self.y, self.top + FINGER_BOTTOM - 10 * MM]), prm.contact_speed
+            goal, speed = np.array([self.press_x, self.press_y, self.top + FINGER_BOTTOM - 10 * MM]), prm.contact_speed
             landed = -lag(w)[2] > TOUCH_LAG if self.touch else tcp[2] < self.top + FINGER_BOTTOM
-            if landed:
+            step = self._step_under_one_finger() if landed and self.touch else 0
+            if step and self.asides < STEPS_ASIDE:
+                self.phase, self.asides = "retreat", self.asides + 1
+                self.press_y -= step * STEP_ASIDE
+            elif landed:
                 self.phase = "pivot"
         if self.phase == "pivot":
-            goal, speed, press = np.array([self.spine - self.drag, self.y, tcp[2]]), DRAG_SPEED, PRESS
+            goal, speed, press = np.array([self.spine - self.drag, self.press_y, tcp[2]]), DRAG_SPEED, PRESS
             if not self.touch:  # open loop: along the estimated top, as deep as it believes it presses
                 goal[2], press = self.top + FINGER_BOTTOM - PRESS / STIFFNESS_POS, None
             if tcp[0] < self.spine - self.drag + 1 * MM:

@@ -1,4 +1,5 @@
-"""What the card and book experts feel: the pad's contact forces against a baseline, the arm's lag, the TCP yaw.
+"""What the card and book experts feel: the pad's contact forces against a baseline, the arm's lag, where along y
+the hand feels a press, the TCP yaw.
 
 A teleoperator knows their own command, so the lag of the actual TCP behind the controller's target is fair
 feedback: the impedance arm presses with stiffness x lag (sim/world.py), so a blocked move shows as lag.
@@ -8,6 +9,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+import pybullet as p
 
 from sim.experts.common import commanded_pose
 
@@ -31,6 +33,19 @@ def read_pad(rows: np.ndarray) -> PadReading:
 def lag(world) -> np.ndarray:
     """Controller target minus actual TCP position (m): what a blocked or pressing move builds up."""
     return commanded_pose(world)[0] - world.tcp_pose()[0]
+
+
+def press_offset_y(world) -> float:
+    """Where along world y the hand feels a press, relative to the TCP (m; 0 with no contact).
+
+    The force-weighted centre of the hand's contacts with anything but the arm: near 0 for a hand that landed
+    flat on both fingers, about a finger's offset for one that landed on a step (one finger on a taller edge).
+    """
+    points = [c for c in p.getContactPoints(bodyA=world.body, physicsClientId=world.client) if c[2] != world.body]
+    force = sum(c[9] for c in points)
+    if force < 1e-6:
+        return 0.0
+    return sum(c[9] * c[5][1] for c in points) / force - world.tcp_pose()[0][1]
 
 
 def tcp_yaw(world) -> float:

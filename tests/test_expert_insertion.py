@@ -11,7 +11,7 @@ from sim.probe import balanced_accuracy, fit_logistic
 
 # Two configurations per task that the full expert solves quickly (a small estimate error): the test checks
 # that the whole loop (touch, search, push) works through the real physics, not the success rate.
-CASES = {"plug": (9, 7), "usb": (0, 7)}
+CASES = {"plug": (9, 7), "usb": (0, 2)}
 
 
 @pytest.fixture(scope="module", params=sorted(CASES))

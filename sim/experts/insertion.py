@@ -13,6 +13,8 @@ touch=False: the same estimate, no feedback: it lowers the plug onto its guess a
 """
 from __future__ import annotations
 
+from collections import deque
+
 import numpy as np
 import pybullet as p
 
@@ -43,6 +45,7 @@ CAUGHT_STEPS = 3  # this many steps held off the spiral: a pin edge may have cau
 BACK_OFF = 0.3 * MM  # pushing in after a catch, first step back this far from the wall it hooked on
 LOCAL_RADIUS = 1.5 * MM  # a hooked pin that did not go in: feel around the spot out to this radius
 DROP = 1.5 * MM  # the hand this far below the touch height: the pins are going in
+ON_FACE = 0.2 * MM  # a height this close to the first touch is the face slid on (not a lift, not a dip)
 STALL_STEPS = 5  # control steps pushing without going deeper: a false drop
 LIFT = 1 * MM  # lift this far off a false drop before searching on
 SKIP = 1.5 * MM  # and carry on this far along the spiral, past the false spot
@@ -163,7 +166,7 @@ class InsertionExpert(Expert):
         self.spiral = Spiral(tcp[:2].copy(), SEARCH_RADIUS)
         self.main = None  # the big spiral, kept while feeling around a catch
         self.caught = 0
-        self.face = []
+        self.face = deque(maxlen=self.ride)  # the last `ride` heights slid at on the face
 
     def _search_step(self, tcp, target):
         """Slide along the spiral, pressing lightly; a drop starts the insertion, a catch a push (usb: a lift)."""
@@ -180,9 +183,9 @@ class InsertionExpert(Expert):
             self.caught += 1
         if np.linalg.norm((target - tcp)[:2]) > self.drag_lead:
             self.caught = CAUGHT_STEPS
-        face = np.median(self.face[-self.ride:]) if self.ride and self.face else self.touch_z
+        face = np.median(self.face) if self.face else self.touch_z
         dipped = tcp[2] < face - self.dip  # a pin tip partly in a hole
-        if abs(tcp[2] - self.touch_z) < 0.2 * MM and not dipped:
+        if abs(tcp[2] - self.touch_z) < ON_FACE and not dipped:
             self.face.append(tcp[2])
         if self.caught >= CAUGHT_STEPS and not dipped and self.lift_on_catch:
             self._lift_and_skip(tcp)

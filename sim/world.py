@@ -7,8 +7,11 @@ physics step and averaged over each 10 ms skin interval; cameras render at camer
 The arm is a Cartesian impedance controller (joint torques = J^T (K e - D de) + gravity and
 Coriolis from the model + a weak pull toward the rest pose in the null space). Its target
 moves toward the commanded pose at a capped speed and never leads the actual TCP by more than
-LEAD_POS / LEAD_ROT, so the force it can press with is bounded by STIFFNESS_POS x LEAD_POS
-(~12 N) however long a policy pushes: contact forces stay at the level of a slow teleoperator.
+LEAD_POS sideways, LEAD_POS vertically and LEAD_ROT in rotation, so the force it can press with is
+bounded by STIFFNESS_POS x LEAD_POS (~12 N) along the table and, separately, into it however long
+a policy pushes: contact forces stay at the level of a slow teleoperator. The two position caps are
+separate so that a hand held back sideways still presses down (and one held down still slides), as
+a person pushing a plug home while it rubs a wall would.
 
 World frame: robot base at the origin, table top at z = 0, the task area centred at TASK_CENTRE.
 Frames of the TCP and the pads: see sim/robot.py.
@@ -35,7 +38,7 @@ DAMPING_POS = 150.0  # 1/s     damping rate, scaled by the arm's task-space iner
 DAMPING_ROT = 150.0  # 1/s
 NULL_STIFFNESS = 25.0  # 1/s^2   pull of the redundant joint toward the rest posture
 NULL_DAMPING = 10.0  # 1/s
-LEAD_POS = 0.0015  # m    the target never leads the actual TCP by more (-> force cap ~12 N)
+LEAD_POS = 0.0015  # m    the target never leads the actual TCP by more, in xy and in z (-> ~12 N each)
 LEAD_ROT = 0.02  # rad
 SPEED_POS = 0.10  # m/s  cap on the target's speed (the real arm was teleoperated slowly)
 SPEED_ROT = 0.8  # rad/s
@@ -126,6 +129,15 @@ def _limit_lead(target: np.ndarray, actual: np.ndarray, max_lead: float) -> np.n
 def _fade(lead_fraction: float) -> float:
     """Velocity feedforward gain: 1 while the target leads by under half the cap, 0 at the cap."""
     return min(1.0, max(0.0, 2.0 - 2.0 * lead_fraction))
+
+
+def _limit_lead_pos(target: np.ndarray, actual: np.ndarray, v_target: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The position target capped to LEAD_POS sideways (xy) and vertically (z), each on its own,
+    and its velocity feedforward faded by each part's own lead."""
+    side = _limit_lead(target[:2], actual[:2], LEAD_POS)
+    up = actual[2] + float(np.clip(target[2] - actual[2], -LEAD_POS, LEAD_POS))
+    fade_side, fade_up = _fade(_norm(side - actual[:2]) / LEAD_POS), _fade(abs(up - actual[2]) / LEAD_POS)
+    return np.array([side[0], side[1], up]), v_target * np.array([fade_side, fade_side, fade_up])
 
 
 def contact_rows(points, origin, rot_world_to_pad: np.ndarray) -> np.ndarray:
@@ -438,8 +450,7 @@ class Workcell:
         prev_pos, prev_rot = self._target_pos, self._target_rot
         pos = _toward(prev_pos, self._goal_pos, self._speed_pos * DT_SUB)
         v_target = (pos - prev_pos) / DT_SUB
-        pos = _limit_lead(pos, x, LEAD_POS)
-        v_target *= _fade(_norm(pos - x) / LEAD_POS)
+        pos, v_target = _limit_lead_pos(pos, x, v_target)
         turn = _toward(np.zeros(3), matrix_to_rotvec(self._goal_rot @ prev_rot.T), self._speed_rot * DT_SUB)
         turned = rotvec_to_matrix(turn) @ prev_rot if turn.any() else prev_rot
         lead = _limit_lead(matrix_to_rotvec(turned @ rot.T), np.zeros(3), LEAD_ROT)

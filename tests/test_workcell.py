@@ -8,7 +8,7 @@ import pytest
 from schema import CAMERAS, IMAGE_SHAPE, PROPRIO_DIM, SKIN_HZ, CONTROL_HZ
 from sim import make_env, robot
 from sim.tasks.base import Task
-from sim.world import TASK_CENTRE, Workcell, contact_rows, quat_to_matrix
+from sim.world import LEAD_POS, TASK_CENTRE, Workcell, _limit_lead_pos, contact_rows, quat_to_matrix
 
 CX, CY = TASK_CENTRE
 DOWN = (1.0, 0.0, 0.0, 0.0)  # TCP pointing down
@@ -138,6 +138,17 @@ def test_pushed_peg_penetrates_less_than_0_3_mm(world):
     assert pushing.min() > 5.0  # it really pushed, all along
     assert np.median(pushing) < 15.0  # the lead cap bounds a sustained push (~12 N + weight)
     assert max(depth) < 0.3e-3
+
+
+def test_a_hand_held_back_sideways_still_presses_down_with_the_full_lead():
+    actual = np.array([0.4, 0.0, 0.1])
+    v = np.array([0.05, 0.0, -0.05])
+    pos, v_out = _limit_lead_pos(actual + [0.01, 0.0, -0.01], actual, v)  # blocked both ways
+    np.testing.assert_allclose(pos - actual, [LEAD_POS, 0.0, -LEAD_POS])  # each part at its own cap
+    np.testing.assert_allclose(v_out, 0.0)  # at the cap, nothing pushes on toward a moving target
+    pos, v_out = _limit_lead_pos(actual + [0.006, 0.008, -0.0005], actual, v)  # blocked sideways only
+    np.testing.assert_allclose(pos - actual, [0.6 * LEAD_POS, 0.8 * LEAD_POS, -0.0005])  # sideways scaled
+    np.testing.assert_allclose(v_out, [0.0, 0.0, -0.05])  # the free vertical part keeps its feedforward
 
 
 def test_step_samples_every_stream_at_its_rate():

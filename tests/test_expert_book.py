@@ -5,7 +5,8 @@ import pytest
 from sim.env import make_env
 from sim.expert import run_episode
 from sim.experts import make_expert
-from sim.experts.book import HOVER, STEP_ASIDE
+from sim.experts.book import HOVER, STEP_ASIDE, land_again_by
+from sim.tasks.geom import MM
 
 
 @pytest.fixture(scope="module")
@@ -61,3 +62,24 @@ def test_book_expert_hovers_clear_of_a_taller_neighbour(book_env):
     visited, expert = _phases_until(book_env, 40, "descend")
     assert visited[-1] == "descend", visited
     assert expert.above > HOVER
+
+
+def test_where_the_landing_is_felt_says_which_way_to_land_again():
+    both, neither, plus = {-1: True, +1: True}, {-1: False, +1: False}, {-1: False, +1: True}
+    assert land_again_by(1 * MM, both, STEP_ASIDE, 0) == (0.0, STEP_ASIDE)  # flat on both fingers: press
+    # Felt towards a taller neighbour: on its edge, move away; after an overshoot, by half the step.
+    assert land_again_by(4 * MM, both, STEP_ASIDE, 0) == (-STEP_ASIDE, STEP_ASIDE)
+    assert land_again_by(-10 * MM, both, STEP_ASIDE, -1) == (STEP_ASIDE / 2, STEP_ASIDE / 2)
+    assert land_again_by(10 * MM, plus, STEP_ASIDE, 0) == (-STEP_ASIDE, STEP_ASIDE)  # one finger on it
+    # Felt towards a lower neighbour: that is the red top's edge, the hand overhangs by about twice the offset.
+    assert np.isclose(land_again_by(5 * MM, neither, STEP_ASIDE, 0)[0], 10 * MM)
+    assert np.isclose(land_again_by(-5 * MM, plus, STEP_ASIDE, 0)[0], -10 * MM)
+    assert land_again_by(5 * MM, plus, STEP_ASIDE, 0)[0] == 0.0  # its edge or the taller one's: cannot tell
+
+
+def test_book_expert_halves_its_step_between_two_taller_neighbours(book_env):
+    # Random shelf 32: both neighbours are taller and the fingers have ~1.5 mm a side between them. Landed on
+    # the +y one's edge, the hand steps 3 mm towards -y, lands on the -y one's edge, and steps back 1.5 mm.
+    visited, expert = _phases_until(book_env, 32, "pivot", max_steps=150)
+    assert visited == ["approach", "descend", "retreat"] * 2 + ["approach", "descend", "pivot"], visited
+    assert np.isclose(expert.press_y - expert.y, -STEP_ASIDE / 2) and np.isclose(expert.step, STEP_ASIDE / 2)

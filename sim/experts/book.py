@@ -8,8 +8,11 @@ holds the book at the tilt it was left at, so they open, reach the open fingers 
 that now stands in front of its neighbours, close, lift its bottom edge over the lip and pull it out.
 If the fingers close on nothing (the book fell back upright when they let go of its top), they rise, press
 and drag again, further this time. They see which neighbours stand taller than the red book, so they hover
-above those and press a little to the side away from a taller one; if the landing is still felt under one
-finger only (that finger on a taller neighbour's edge), they rise and land again further from it.
+above those and press a little to the side away from a taller one. Where they feel the landing tells them
+where the red top is: felt off to a side where the neighbour is taller (under one finger, or anywhere when
+both neighbours are taller, the red top being the lowest), the hand is on that neighbour's edge; felt off to
+a side where the neighbour is lower, the red top is there. They rise and land again away from or towards it,
+halving the step when they overshoot, and reach for the book where the landings put it.
 
 Measured (held-out configs): a press below ~5 N, or with the hard finger plates, slides over the top without
 tilting it; dragged at 3 cm/s the controller's damping ate the lead and the press, and the tips slipped.
@@ -33,10 +36,13 @@ PRESS_AT = 8 * MM  # press the top this far behind the spine
 # slides off that edge without tilting the red book (most of the failures on 50 random shelves). A shorter
 # neighbour is harmless: the fingers still land on the red book's top.
 AWAY_FROM_TALLER = 4 * MM
-# Landed on one finger only (on a taller neighbour's edge, the other finger above the red top): rise, move
-# this far away from that finger's side, and land again, at most STEPS_ASIDE times.
-STEP_ASIDE, STEPS_ASIDE = 3 * MM, 2
-ONE_FINGER = 7 * MM  # press centre this far off the TCP: one finger (10.5 mm off on a step; flat, < 2.5 mm)
+# Landed on a taller neighbour's edge: rise, move this far away from it and land again, the step halved each
+# time it reverses (between two taller neighbours the closed fingers have ~1.5 mm a side), at most STEPS_ASIDE
+# landings again. On random shelf 32 two 3 mm steps bounced between the two taller neighbours.
+STEP_ASIDE, STEPS_ASIDE = 3 * MM, 3
+# Where the press is felt, off the TCP (flat on both fingers: < 2.5 mm; one finger on a step: ~10.5 mm; the
+# hand half over a lower neighbour: about half the overhang).
+FLAT, ONE_FINGER = 3.5 * MM, 7 * MM
 HOVER = 15 * MM  # approach height over the estimated top, or over a taller neighbour's
 TOUCH_LAG = 0.6 * MM  # blocked this far behind a downward command: landed on the top
 PRESS = 10.0  # N: below ~5 N the plates slide over the top without tilting the book
@@ -54,8 +60,24 @@ CLOSED_ON = 1.0 * MM  # opening above the book's thickness at which the fingers 
 LIFT = 15 * MM  # first lift the book's bottom edge over the lip, then pull it out
 PULL = np.array([-0.22, 0.0, 0.05])  # m: out of the rack and up
 EMPTY = 5 * MM  # closed this far narrower than the book: the fingers hold nothing
-REDRAG = 5 * MM  # each retry drags this much further (a steeper tilt the neighbours hold better; ~34 deg topples)
+# Each retry drags this much further: a steeper tilt the neighbours hold better (~34 deg topples). At 5 mm the
+# tilt at release barely grew (~30 deg each time) and shelves 7, 13 and 27 fell back upright on every retry.
+REDRAG = 15 * MM
 RETRIES = 2
+
+
+def land_again_by(offset: float, taller: dict, step: float, last_move: int) -> tuple[float, float]:
+    """From where a landing is felt (offset: press centre minus TCP y, m), how far along y to move and land
+    again (0: press here), and the step aside to keep. taller: {-1: -y neighbour taller, +1: +y one}."""
+    side = int(np.sign(offset))
+    if abs(offset) < FLAT:
+        return 0.0, step
+    if not taller[side]:  # the red top's edge, the rest of the hand over a lower neighbour
+        return 2 * offset, step
+    if abs(offset) >= ONE_FINGER or taller[-side]:  # on the taller neighbour's edge
+        step = step / 2 if last_move == side else step  # overshot: the last move was towards this neighbour
+        return -side * step, step
+    return 0.0, step  # on the red top's edge or on the taller neighbour's: cannot tell, press here
 
 
 class BookExpert(Expert):
@@ -72,11 +94,14 @@ class BookExpert(Expert):
         self.press_x = self.spine + PRESS_AT
         self.y = seen[1]
         left, right = self._neighbour_heights(scene)
+        self.taller = {-1: left > self.height, +1: right > self.height}  # by side: -y, +y
         # Pressed towards +y when only the -y neighbour is taller, the other way when only the +y one is.
-        self.press_y = self.y + AWAY_FROM_TALLER * (int(left > self.height) - int(right > self.height))
+        self.press_y = self.y + AWAY_FROM_TALLER * (int(self.taller[-1]) - int(self.taller[+1]))
         self.above = HOVER + max(0.0, left - self.height, right - self.height)  # hover clear of both neighbours
         self.phase, self.grip = "approach", 1.0
         self.drag, self.retries, self.asides = DRAG, 0, 0
+        self.step, self.felt_y = STEP_ASIDE, 0.0  # the next step aside; the y the landings moved the press by
+        self.last_move = 0  # direction of the last move (-1, 0, +1)
         self.mark = None  # TCP where the current phase began
 
     def _neighbour_heights(self, scene) -> list[float]:
@@ -88,11 +113,6 @@ class BookExpert(Expert):
         row = sorted(ys, key=ys.get)
         i = row.index(scene.target)
         return [HEIGHT[row[j]] * MM if 0 <= j < len(row) else 0.0 for j in (i - 1, i + 1)]
-
-    def _step_under_one_finger(self) -> int:
-        """+1 if only the +y finger feels the landing, -1 if only the -y one, else 0."""
-        offset = press_offset_y(self.world)
-        return 0 if abs(offset) < ONE_FINGER else int(np.sign(offset))
 
     def act(self, obs) -> np.ndarray:
         prm, w = self.params, self.world
@@ -107,10 +127,13 @@ class BookExpert(Expert):
         if self.phase == "descend":
             goal, speed = np.array([self.press_x, self.press_y, self.top + FINGER_BOTTOM - 10 * MM]), prm.contact_speed
             landed = -lag(w)[2] > TOUCH_LAG if self.touch else tcp[2] < self.top + FINGER_BOTTOM
-            step = self._step_under_one_finger() if landed and self.touch else 0
-            if step and self.asides < STEPS_ASIDE:
+            move = 0.0
+            if landed and self.touch and self.asides < STEPS_ASIDE:
+                move, self.step = land_again_by(press_offset_y(w), self.taller, self.step, self.last_move)
+            if move:
                 self.phase, self.asides = "retreat", self.asides + 1
-                self.press_y -= step * STEP_ASIDE
+                self.press_y, self.felt_y = self.press_y + move, self.felt_y + move
+                self.last_move = int(np.sign(move))
             elif landed:
                 self.phase = "pivot"
         if self.phase == "pivot":
@@ -124,7 +147,7 @@ class BookExpert(Expert):
             if w.opening() > self.thick + 12 * MM:
                 self.phase = "reach"
         if self.phase == "reach":
-            goal = np.array([self.spine + GRASP_X, self.y, self.top - GRASP_BELOW_TOP])
+            goal = np.array([self.spine + GRASP_X, self.y + self.felt_y, self.top - GRASP_BELOW_TOP])
             speed = REACH_SPEED
             if np.linalg.norm(tcp - goal) < 1 * MM:
                 self.phase = "grasp"

@@ -135,7 +135,7 @@ def _limit_lead_pos(target: np.ndarray, actual: np.ndarray, v_target: np.ndarray
     """The position target capped to LEAD_POS sideways (xy) and vertically (z), each on its own,
     and its velocity feedforward faded by each part's own lead."""
     side = _limit_lead(target[:2], actual[:2], LEAD_POS)
-    up = actual[2] + float(np.clip(target[2] - actual[2], -LEAD_POS, LEAD_POS))
+    up = actual[2] + min(LEAD_POS, max(-LEAD_POS, float(target[2] - actual[2])))  # runs every engine step
     fade_side, fade_up = _fade(_norm(side - actual[:2]) / LEAD_POS), _fade(abs(up - actual[2]) / LEAD_POS)
     return np.array([side[0], side[1], up]), v_target * np.array([fade_side, fade_side, fade_up])
 

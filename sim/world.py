@@ -47,6 +47,7 @@ FINGER_SPEED = 0.10  # m/s  per finger
 GEAR_FORCE = 500.0  # N    strength of the constraint tying the fingers together
 TIP_FRICTION = 1.2  # fingertip silicone / gel (REFERENCE 4: 1-1.5 with frictionAnchor)
 TABLE_FRICTION = 0.5
+STALE_NORMAL_COS = float(np.cos(np.radians(1.0)))  # a tip contact whose normal is 1 deg off the tip's: remade
 GRASP_GAP = 0.0003  # m    fingertip clearance to the object before closing in grasp()
 GRASP_SETTLE = 0.3  # s    settling time after closing in grasp()
 
@@ -369,6 +370,7 @@ class Workcell:
         contacts = [None] * SKIN_WINDOW
         pad_rot = np.zeros((SKIN_WINDOW, 3, 3))
         t0 = self.time
+        self._refresh_tip_contacts()
         for i in range(1, STEPS_PER_CONTROL + 1):
             self._physics_step()
             if i in SKIN_SAMPLE_STEPS:
@@ -398,6 +400,24 @@ class Workcell:
         for j in self.robot["fingers"]:
             p.setJointMotorControl2(self.body, j, p.POSITION_CONTROL, targetPosition=q, force=self.grip_force,
                                     maxVelocity=FINGER_SPEED, physicsClientId=self.client)
+
+    def _refresh_tip_contacts(self) -> None:
+        """Drop a fingertip's contacts whose normal has turned away from the tip's; the next step makes them afresh.
+
+        Bullet keeps a box-box contact, with its normal in world coordinates, for as long as the boxes stay
+        pressed together (bullet3 issue #2646), and frictionAnchor keeps it pinned. A held object turned
+        with the hand is then squeezed along the old normal: a free card turned 17 deg with the hand loaded
+        the pad with 8.7 N of shear instead of 2.4 N, and kept it until the contact broke, so the skin read a
+        yaw turn as a press. Only stale contacts are dropped: the split of a pinch's squeeze between the two
+        pads is left open by rigid contact, and a contact made afresh can settle it differently (a 3 N jump
+        of free-air shear was seen when every contact was remade each step).
+        """
+        for tip in (self.robot["left_tip"], self.robot["right_tip"]):
+            normal = quat_to_matrix(self.link_pose(tip)[1])[:, 2]  # the tip frame's z is its surface normal
+            pts = p.getContactPoints(bodyA=self.body, linkIndexA=tip, physicsClientId=self.client)
+            for body, link in {(c[2], c[4]) for c in pts if abs(np.dot(c[7], normal)) < STALE_NORMAL_COS}:
+                p.setCollisionFilterPair(self.body, body, tip, link, 0, physicsClientId=self.client)
+                p.setCollisionFilterPair(self.body, body, tip, link, 1, physicsClientId=self.client)
 
     def _physics_step(self) -> None:
         tic = time.perf_counter()

@@ -118,6 +118,22 @@ def test_grasp_holds_through_a_20cm_transport(world):
     assert np.linalg.norm(_obj_in_tcp(world, box) - before) < 0.5e-3
 
 
+def test_turning_the_hand_does_not_load_a_held_object_sideways(world):
+    """A free object turned with the hand feels no more shear than before the turn. Stale contact normals
+    made this 0.3 rad turn read as 0.9 N of shear (6 N on the card task's 15 N grip, as much as a press)."""
+    world.reset_scene()
+    world.reset_robot((0.4, 0.0, 0.15), DOWN, opening=0.06)
+    box = world.add_box((0.03, 0.001, 0.02), (0.4, 0, 0.5), mass=0.03)
+    world.grasp(box, (0.0, 0.0, 0.01), (0, 0, 0, 1), force=10.0)
+    world.step([0] * 6 + [1.0])
+    before = world.pad_contacts()[:, 3:5].sum(0)
+    for _ in range(10):
+        world.step([0, 0, 0, 0, 0, 0.03, 1.0])
+    world.step([0] * 6 + [1.0])
+    after = world.pad_contacts()[:, 3:5].sum(0)
+    assert np.linalg.norm(after - before) < 0.3
+
+
 def test_pushed_peg_penetrates_less_than_0_3_mm(world):
     world.reset_scene()
     block = world.add_box((0.05, 0.05, 0.02), (CX, CY, 0.02))  # top face at z = 0.04

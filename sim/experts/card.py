@@ -25,7 +25,10 @@ SLOW_FROM = 6 * MM  # slow down this far above the estimated top
 START, END = -80 * MM, SWIPE + 20 * MM
 TOUCH_SHEAR = 1.0  # N of pad shear change that means the card touched something
 TOUCH_LAG = 0.6 * MM  # the arm held back this far from its target: blocked
-PRESS = 0.8 * MM  # lead of the target below the TCP while sliding on the wall top (~6 N at 8000 N/m)
+# Lead of the target below the TCP while sliding on the wall top (~4 N at 8000 N/m). Its friction on the reader
+# (0.4 x 4 N) stays under the 2.4 N that a CAUGHT lag pulls with; at 6 N (0.8 mm) plain sliding read as a catch
+# and the sweep stalled on the wall top (seeds 27, 30).
+PRESS = 0.5 * MM
 DROPPED = 0.7 * MM  # below the touch height: the edge is inside the slot
 SWEEP = (8 * MM, -8 * MM)  # sideways offsets visited in turn: over 3 sigma of the perception error
 CAUGHT = 0.3 * MM  # sideways lag while sweeping: the edge is caught (pulling on would wedge it by friction)

@@ -47,7 +47,7 @@ FINGER_SPEED = 0.10  # m/s  per finger
 GEAR_FORCE = 500.0  # N    strength of the constraint tying the fingers together
 TIP_FRICTION = 1.2  # fingertip silicone / gel (REFERENCE 4: 1-1.5 with frictionAnchor)
 TABLE_FRICTION = 0.5
-STALE_NORMAL_COS = float(np.cos(np.radians(1.0)))  # a tip contact whose normal is 1 deg off the tip's: remade
+STALE_NORMAL_COS = float(np.cos(np.radians(3.0)))  # a tip contact whose normal is 3 deg off the tip's: remade
 GRASP_GAP = 0.0003  # m    fingertip clearance to the object before closing in grasp()
 GRASP_SETTLE = 0.3  # s    settling time after closing in grasp()
 
@@ -404,13 +404,15 @@ class Workcell:
     def _refresh_tip_contacts(self) -> None:
         """Drop a fingertip's contacts whose normal has turned away from the tip's; the next step makes them afresh.
 
-        Bullet keeps a box-box contact, with its normal in world coordinates, for as long as the boxes stay
-        pressed together (bullet3 issue #2646), and frictionAnchor keeps it pinned. A held object turned
-        with the hand is then squeezed along the old normal: a free card turned 17 deg with the hand loaded
-        the pad with 8.7 N of shear instead of 2.4 N, and kept it until the contact broke, so the skin read a
-        yaw turn as a press. Only stale contacts are dropped: the split of a pinch's squeeze between the two
-        pads is left open by rigid contact, and a contact made afresh can settle it differently (a 3 N jump
-        of free-air shear was seen when every contact was remade each step).
+        With frictionAnchor, Bullet keeps a sticking contact point, normal included, rather than replace it
+        with the one it finds each step; box-box contacts are not refreshed otherwise (bullet3 issue #2646).
+        A held object turned with the hand is then squeezed along the old normal: a free card turned 17 deg
+        with the hand loaded the pad with 8.7 N of shear instead of 2.4 N, and kept it, so the skin read a yaw
+        turn as a press. A contact made afresh can settle the split of the squeeze between the two pads
+        differently (rigid contact leaves it open): a usb stick's pad shear jumped by ~4 N when remade during a
+        move. So only contacts more than STALE_NORMAL_COS off are remade: at 1 deg the small turns of every
+        plug and usb episode were remade too, and the skin probe fell from 96.6 to 87.0 % on plug; at 3 deg
+        plug reads as before and the card probe on seed 2000 rose from 79.4 to 97.6 %.
         """
         for tip in (self.robot["left_tip"], self.robot["right_tip"]):
             normal = quat_to_matrix(self.link_pose(tip)[1])[:, 2]  # the tip frame's z is its surface normal

@@ -24,9 +24,9 @@ def test_book_expert_pulls_a_held_out_book(book_env):
 
 
 def test_book_expert_tries_again_when_the_book_falls_back(book_env):
-    # Held-out book 2 falls back upright when the fingers first let go of its top: they close on nothing,
+    # Held-out book 5 falls back upright when the fingers first let go of its top: they close on nothing,
     # rise, and press and drag it again, further.
-    r = run_episode(book_env, book_env.task.held_out_configs()[2], seed=2)
+    r = run_episode(book_env, book_env.task.held_out_configs()[5], seed=5)
     assert r["success"], (r["failure"], r["phase"])
     visited = [ph for i, ph in enumerate(r["phases"]) if i == 0 or r["phases"][i - 1] != ph]
     assert visited.count("retreat") >= 1 and visited.count("pivot") == visited.count("retreat") + 1

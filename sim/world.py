@@ -405,7 +405,8 @@ class Workcell:
         """Drop a fingertip's contacts whose normal has turned away from the tip's; the next step makes them afresh.
 
         With frictionAnchor, Bullet keeps a sticking contact point, normal included, rather than replace it
-        with the one it finds each step; box-box contacts are not refreshed otherwise (bullet3 issue #2646).
+        with the one it finds each step (btPersistentManifold::replaceContactPoint keeps an anchored point
+        while its friction is inside the Coulomb cone; bullet3 issue #2646 shows such stale box-box normals).
         A held object turned with the hand is then squeezed along the old normal: a free card turned 17 deg
         with the hand loaded the pad with 8.7 N of shear instead of 2.4 N, and kept it, so the skin read a yaw
         turn as a press. A contact made afresh can settle the split of the squeeze between the two pads

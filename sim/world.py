@@ -413,7 +413,8 @@ class Workcell:
         differently (rigid contact leaves it open): a usb stick's pad shear jumped by ~4 N when remade during a
         move. So only contacts more than STALE_NORMAL_COS off are remade: at 1 deg the small turns of every
         plug and usb episode were remade too, and the skin probe fell from 96.6 to 87.0 % on plug; at 3 deg
-        plug reads as before and the card probe on seed 2000 rose from 79.4 to 97.6 %.
+        plug reads as before and the card probe on seed 2000 rose from 79.4 to 97.6 % (with the card expert's
+        lighter wall-top press).
         """
         for tip in (self.robot["left_tip"], self.robot["right_tip"]):
             normal = quat_to_matrix(self.link_pose(tip)[1])[:, 2]  # the tip frame's z is its surface normal

@@ -5,7 +5,7 @@ import pytest
 from sim.env import make_env
 from sim.expert import run_episode
 from sim.experts import make_expert
-from sim.experts.insertion import Spiral, spiral_point
+from sim.experts.insertion import CAUGHT_STEPS, LOCAL_RADIUS, STALL_STEPS, Spiral, spiral_point
 from sim.tasks.geom import MM
 from sim.probe import balanced_accuracy, fit_logistic
 
@@ -120,6 +120,28 @@ def test_usb_search_takes_a_small_dip_below_the_face_for_the_port(usb_searching)
     assert expert.phase == "search"
     expert._search_step(tcp - [0, 0, 0.08 * MM], tcp)  # above the first touch, below the face by more than the dip
     assert expert.phase == "insert"
+
+
+def test_plug_feels_around_a_catch_on_the_face_before_searching_on():
+    """Held off the spiral on the face (a rim or a plate seam), the plug pushes, then spirals locally at the spot."""
+    env = make_env("plug", sensors=(), camera_hz=0)
+    obs, info = env.reset(config=env.task.sample_config(np.random.default_rng(0)), seed=0)
+    expert = make_expert(env, seed=0)
+    expert.reset(obs, info)
+    tcp = env.world.tcp_pose()[0]
+    expert._start_search(tcp)
+    big = expert.spiral
+    held = tcp + [2.0 * MM, 0.0, 0.0]  # 2 mm off the spiral's point, at the touch height: not a dip
+    for _ in range(CAUGHT_STEPS):
+        expert._search_step(held, held)
+    assert expert.phase == "insert"
+    for _ in range(STALL_STEPS + 1):  # pushing, going no deeper
+        if expert.phase == "insert":
+            expert._insert_step(held)
+    env.close()
+    assert expert.phase == "search"
+    assert expert.main is big and expert.spiral.radius == LOCAL_RADIUS
+    np.testing.assert_allclose(expert.spiral.centre, held[:2])
 
 
 def test_usb_expert_inserts_where_dragging_on_forced_the_rim():

@@ -43,7 +43,12 @@ SEARCH_RADIUS = 10 * MM
 ON_TRACK = 1.0 * MM  # the spiral point only advances while the hand is this close to it
 CAUGHT_STEPS = 3  # this many steps held off the spiral: a pin edge may have caught on a hole's rim
 BACK_OFF = 0.3 * MM  # pushing in after a catch, first step back this far from the wall it hooked on
-LOCAL_RADIUS = 1.5 * MM  # a hooked pin that did not go in: feel around the spot out to this radius
+# A catch that did not go in: feel around the spot out to this radius before going on along the spiral. Plug
+# catches on the face are often the seams between the strip plate's boxes (Bullet gives a blade end crossing
+# y = +-3.675 mm a contact on the next box's side face, which holds it at ~20 N until lifted), so they come
+# 9-15 times in a long search; after a push alone a plug lifted and skipped on, and on held-out configuration
+# 2 the spiral reached only 8.9 mm in 450 steps.
+LOCAL_RADIUS = 1.5 * MM
 DROP = 1.5 * MM  # the hand this far below the touch height: the pins are going in
 ON_FACE = 0.2 * MM  # a height this close to the first touch is the face slid on (not a lift, not a dip)
 STALL_STEPS = 5  # control steps pushing without going deeper: a false drop
@@ -193,10 +198,11 @@ class InsertionExpert(Expert):
         if self.caught >= CAUGHT_STEPS or dipped:
             # Dipped and held back: a pin tip hooked on the far wall of its hole, so ease back off that wall
             # and push. Dipped: stop dragging sideways (a pin scraping a wall as it drops in digs into it)
-            # and push. Held back on the face: a push and a lift free it.
+            # and push. Held back on the face (a blade's end on a hole's rim, or on a seam of the plate's boxes,
+            # see LOCAL_RADIUS): a push, then feel around the spot too.
             away = (point - tcp[:2]) / max(np.linalg.norm(point - tcp[:2]), 1e-9)
             back = BACK_OFF * away if dipped and self.caught >= CAUGHT_STEPS else 0.0
-            self._start_insert(tcp, -back, hooked=dipped)
+            self._start_insert(tcp, -back, hooked=True)
             return self._insert_step(tcp)
         return np.array([*point, tcp[2]]), self.search_speed, self.search_force
 
@@ -212,7 +218,7 @@ class InsertionExpert(Expert):
             self.stall += 1
         if self.stall > STALL_STEPS:
             self.caught = 0
-            if self.hooked and self.main is None:  # a hole within a millimetre or two: feel around it first
+            if self.hooked and self.main is None:  # a catch: a hole may be a millimetre or two away
                 self.phase, self.main, self.spiral = "search", self.spiral, Spiral(tcp[:2].copy(), LOCAL_RADIUS)
             else:
                 self._lift_and_skip(tcp)

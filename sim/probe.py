@@ -15,7 +15,9 @@ slot reads 0, 3, 0, 3 N on successive steps while it rubs the wall all along):
 Skin features, per step: the step's mean reading (its 10 readings span the same 100 ms the force is averaged
 over) minus the episode's BASELINE: the 15 signed values and, per chip, log(1 + |change|): contact changes
 span 10 uT (noise) to a few hundred uT, and a linear model on the signed values alone cannot say "large in
-any direction" (shear turns with the drag direction during a search).
+any direction" (shear turns with the drag direction during a search). And per chip log(1 + |range|) of the
+step's 10 readings: a held object rubbing on something shakes the reading within 100 ms, one carried free
+does not, and a pinch's shear that a contact left locked in reads as a steady change, not as a shaking one.
 
 As information it also probes each expert phase against all other steps (inserted, swiping, pivoting...), and
 prints how big the skin change is in free steps and in pressed ones.
@@ -34,10 +36,12 @@ from sim.experts import make_expert
 PRESSED_N = 2.0  # N, mean pressing force (pressing_force) over a control step: pressed
 TOUCH_N = 0.5  # N, below this the object is free; between the two a light touch, left out
 HELD_OUT = 1 / 3  # this fraction of the episodes (the last ones) is the test set
-# BASELINE: the median of the first 5 readings of the first control step, not of the reset observation. The
-# reset snapshot feeds the skin model one copy of the pad contacts, a control step two or three copies per
-# 10 ms interval at a half or a third of the force, and the model is not linear in that split: holding still,
-# the same grasp reads ~285 uT (two copies) or ~425 uT (three) away from the reset reading.
+# BASELINE: the median of the readings of the second control step: not of the reset observation (the reset
+# snapshot feeds the skin model one copy of the pad contacts, a control step two or three copies per 10 ms
+# interval at a half or a third of the force, and the model is not linear in that split: holding still, the
+# same grasp reads ~285 uT (two copies) or ~425 uT (three) away from the reset reading), and not of the first
+# step: the grasp settles while the arm starts to move, by 5-15 uT in most episodes but by 535 uT in one (usb,
+# seed 3007), and then reads steady through the free approach.
 
 
 def pressing_force(world, task) -> float:
@@ -62,10 +66,13 @@ def labels(force: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 
 
 def skin_features(skin: np.ndarray, baseline: np.ndarray) -> np.ndarray:
-    """(T, 10, 15) skin windows -> (T, 20): the mean change from baseline, signed, and log(1 + |change|) per chip."""
+    """(T, 10, 15) skin windows -> (T, 25): the mean change from baseline, signed; per chip log(1 + |change|) and
+    log(1 + |max - min|) over the window."""
     change = skin.mean(1) - baseline
-    size = np.linalg.norm(change.reshape(len(change), len(SKIN_CHIPS), -1), axis=2)
-    return np.hstack([change, np.log1p(size)])
+    per_chip = (len(skin), len(SKIN_CHIPS), -1)
+    size = np.linalg.norm(change.reshape(per_chip), axis=2)
+    shake = np.linalg.norm((skin.max(1) - skin.min(1)).reshape(per_chip), axis=2)
+    return np.hstack([change, np.log1p(size), np.log1p(shake)])
 
 
 def record(task: str, episodes: int, seed: int) -> list[dict]:
@@ -92,7 +99,7 @@ def record(task: str, episodes: int, seed: int) -> list[dict]:
             rows["force"].append(np.mean(forces))
             rows["phase"].append(phase)
         ep = {k: np.array(v) for k, v in rows.items()}
-        baseline = np.median(ep["skin"][0, :5], axis=0)  # see BASELINE
+        baseline = np.median(ep["skin"][1], axis=0)  # see BASELINE
         ep["change"] = np.linalg.norm(ep["skin"].mean(1) - baseline, axis=1)  # uT, for the printout
         ep["skin"] = skin_features(ep.pop("skin"), baseline)
         ep["success"] = bool(step_info["success"])

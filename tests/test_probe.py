@@ -11,15 +11,18 @@ def test_labels_leave_light_touches_out():
     assert scored.tolist() == [True, True, False, False, True, True]
 
 
-def test_skin_features_signed_change_and_log_size_per_chip():
+def test_skin_features_signed_change_log_size_and_log_shake_per_chip():
     base = np.full(SKIN_DIM, 100.0)
-    skin = np.tile(base, (2, 10, 1))
-    skin[1, :, :3] += (3.0, 4.0, 0.0)  # chip 0 (centre) moves 5 uT, the others not at all
+    skin = np.tile(base, (3, 10, 1))
+    skin[1, :, :3] += (3.0, 4.0, 0.0)  # chip 0 (centre) moves 5 uT, steadily; the others not at all
+    skin[2, ::2, 3:6] += (0.0, 0.0, 8.0)  # chip 1 shakes by 8 uT within the step: a 4 uT mean change
     f = skin_features(skin, base)
-    assert f.shape == (2, SKIN_DIM + 5)
+    assert f.shape == (3, SKIN_DIM + 10)
     assert np.allclose(f[0], 0.0)
     assert np.allclose(f[1, :3], (3.0, 4.0, 0.0)) and np.allclose(f[1, SKIN_DIM], np.log1p(5.0))
-    assert np.allclose(f[1, SKIN_DIM + 1:], 0.0)
+    assert np.allclose(f[1, SKIN_DIM + 1:], 0.0)  # a steady change does not shake
+    assert np.allclose(f[2, SKIN_DIM + 1], np.log1p(4.0)) and np.allclose(f[2, SKIN_DIM + 6], np.log1p(8.0))
+    assert np.allclose(np.delete(f[2, SKIN_DIM + 5:], 1), 0.0)
 
 
 def test_probe_scores_only_labelled_steps():
@@ -44,7 +47,7 @@ def test_recorded_plug_episode_skin_feels_pressing():
     runs = [record("plug", episodes=1, seed=1000)[0] for _ in range(2)]
     ep = runs[0]
     n = len(ep["phase"])
-    assert ep["skin"].shape == (n, SKIN_DIM + 5) and ep["force"].shape == (n,) and len(ep["proprio"]) == n
+    assert ep["skin"].shape == (n, SKIN_DIM + 10) and ep["force"].shape == (n,) and len(ep["proprio"]) == n
     pressed, scored = labels(ep["force"])
     free = scored & ~pressed
     assert pressed.sum() > 5 and free.sum() > 5

@@ -9,8 +9,9 @@
 
 A run's results land in RUN/eval/<name>.json: one row per episode (config id, success, failure,
 steps, wall time, closest_mm: how near the held object came to lining up with its hole or slot
-while at the fixture's face, negative = inside) and the aggregate (successes out of the episodes
-run, seeds, skin instance).
+while at the fixture's face, negative = inside; book instead: tilt_deg and out_mm, the target book's
+largest tilt and how far its back came out of the rack) and the aggregate (successes out of the
+episodes run, seeds, skin instance).
 """
 from __future__ import annotations
 
@@ -81,6 +82,7 @@ def rollout(job: dict) -> dict:
     tic, steps, failure, success = time.time(), 0, None, False
     closest = np.inf  # m: the held object's smallest excess over its hole or slot edge at the face (plug, usb, card)
     deepest = -np.inf  # m: and how deep it got while lined up (a rollout can line up and never be pushed home)
+    furthest = {}  # book: the largest tilt and pull-out of the target book (the scene's progress())
     frames = [] if job["video"] else None
     try:
         obs, _ = env.reset(config=job["config"], seed=job["seed"])
@@ -104,6 +106,9 @@ def rollout(job: dict) -> dict:
                     closest = min(closest, m["outside"])
                 if m["outside"] <= env.task.scene.tol:  # in line with the holes, not down beside the fixture
                     deepest = max(deepest, m["depth"])
+            if hasattr(env.task.scene, "progress"):
+                for k, v in env.task.scene.progress().items():
+                    furthest[k] = max(furthest.get(k, -np.inf), v)
             done = terminated or truncated or steps >= job["max_steps"]
         success, failure = info["success"], info["failure"] or (None if info["success"] else "timeout")
     except (ValueError, FloatingPointError, RuntimeError) as e:  # a blow-up is this episode's failure
@@ -111,7 +116,8 @@ def rollout(job: dict) -> dict:
     result = {"config_id": job["config_id"], "seed": job["seed"], "success": bool(success), "failure": failure,
               "steps": steps, "wall_s": round(time.time() - tic, 2),
               "closest_mm": round(closest * 1000, 2) if np.isfinite(closest) else None,
-              "deepest_mm": round(deepest * 1000, 2) if np.isfinite(deepest) else None}
+              "deepest_mm": round(deepest * 1000, 2) if np.isfinite(deepest) else None,
+              **{k: round(float(v), 1) for k, v in furthest.items()}}
     if frames:
         from data.video import write_episode_video
 

@@ -165,6 +165,20 @@ def test_book_checks(client):
     assert scene.status() == (False, "toppled: another book fell over")
 
 
+def test_book_progress_reports_tilt_and_how_far_the_book_is_out(client):
+    task = BookTask()
+    scene = task.spawn(client, task.held_out_configs()[0], None)
+    standing = scene.progress()
+    assert standing["tilt_deg"] < 1.0 and -160 < standing["out_mm"] < -140  # the back is deep in the rack
+    book = scene.books[0]
+    pos = p.getBasePositionAndOrientation(book, physicsClientId=client)[0]
+    p.resetBasePositionAndOrientation(book, pos, p.getQuaternionFromEuler((0, -np.radians(30), 0)),
+                                      physicsClientId=client)
+    assert scene.progress()["tilt_deg"] == pytest.approx(30.0, abs=0.01)
+    p.resetBasePositionAndOrientation(book, (RACK_FRONT - 0.12, 0.0, 0.15), (0, 0, 0, 1), physicsClientId=client)
+    assert scene.progress()["out_mm"] == pytest.approx(120 - 140 / 2, abs=1.0)  # centre 120 mm out, 140 mm deep
+
+
 @pytest.mark.parametrize("name", TASKS)
 def test_configs_fixed_disjoint_serialisable(name):
     a, b = TASKS[name](), TASKS[name]()

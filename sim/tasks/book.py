@@ -121,6 +121,14 @@ class RackScene:
         return out and free and held, None
 
 
+    def progress(self) -> dict:
+        """How far the target book has come, for rollouts that fail: its tilt (deg) and where its back is
+        (mm in front of the rack's front edge: about -140 standing, > OUT_MARGIN once out)."""
+        book = self.books[self.target]
+        back = world_corners(self.client, book)[:, 0].max()
+        return {"tilt_deg": tilt(self.client, book), "out_mm": (RACK_FRONT - back) / MM}
+
+
 def world_corners(client: int, body: int) -> np.ndarray:
     pos, quat = pose(client, body)
     shape = p.getCollisionShapeData(body, -1, physicsClientId=client)[0]

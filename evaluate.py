@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import json
 import multiprocessing as mp
+import signal
 import subprocess
 import sys
 import time
@@ -386,10 +387,20 @@ DIGIT_ROWS = ["cam,digit", "cam,wrist,digit"]
 def stage(cmd: list[str], label: str) -> None:
     print(f"\n=== {label}\n$ {' '.join(cmd)}", flush=True)
     tic = time.time()
-    done = subprocess.run([sys.executable, *cmd])
-    if done.returncode:
+    proc = subprocess.Popen([sys.executable, *cmd])
+    try:
+        code = proc.wait()
+    except KeyboardInterrupt:  # Ctrl-C reached the stage too; a SIGTERM sent to reproduce alone did not
+        try:
+            proc.wait(timeout=5)
+        except subprocess.TimeoutExpired:
+            proc.terminate()  # the stage stops as on Ctrl-C, keeping what it finished
+            proc.wait()
+        print(f"interrupted ({label}); rerun reproduce to resume: finished stages are skipped", file=sys.stderr)
+        raise typer.Exit(130)
+    if code:
         print(f"stage failed ({label}); fix it and rerun reproduce: finished stages are skipped", file=sys.stderr)
-        raise typer.Exit(done.returncode)
+        raise typer.Exit(code)
     print(f"--- {label}: {time.time() - tic:.0f} s", flush=True)
 
 
@@ -445,4 +456,6 @@ def reproduce(
 
 
 if __name__ == "__main__":
+    # A scheduler's SIGTERM stops a run as Ctrl-C does: the rollout workers and a running stage are stopped.
+    signal.signal(signal.SIGTERM, signal.default_int_handler)
     app()

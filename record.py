@@ -13,6 +13,7 @@ Each episode is committed atomically as it finishes: an interrupted run loses no
 from __future__ import annotations
 
 import multiprocessing as mp
+import signal
 import sys
 import time
 from pathlib import Path
@@ -216,4 +217,6 @@ def _record(args):
 
 
 if __name__ == "__main__":
+    # A scheduler's SIGTERM stops a recording as Ctrl-C does: what is recorded stays, the workers are stopped.
+    signal.signal(signal.SIGTERM, signal.default_int_handler)
     app()

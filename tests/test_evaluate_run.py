@@ -1,5 +1,10 @@
 """evaluate.py run end to end: a tiny real checkpoint in the real simulator (short capped rollouts)."""
 import json
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
 
 import pytest
 import torch
@@ -7,6 +12,8 @@ from typer.testing import CliRunner
 
 import evaluate
 from tests.test_train import make_store, run_train, train_args
+
+ROOT = Path(__file__).resolve().parents[1]
 
 
 @pytest.fixture(scope="module")
@@ -73,3 +80,26 @@ def test_other_smoothing_is_recorded_and_named_apart(tiny_run):
     assert result.exit_code == 0, result.output
     summary = json.loads((tiny_run / "eval" / "in-domain-held-out-skin0-k-10.json").read_text())
     assert summary["ensemble_k"] == -10.0 and evaluate.diagnostic(summary)
+
+
+def test_sigterm_to_reproduce_stops_its_running_stage_cleanly(tmp_path):
+    """A scheduler's SIGTERM reaches reproduce only; reproduce passes it on, so the stage stops its workers."""
+    ready, stopped = tmp_path / "ready", tmp_path / "stopped"
+    stage_code = ("import signal, sys, time\n"
+                  "signal.signal(signal.SIGTERM, signal.default_int_handler)\n"
+                  f"open({str(ready)!r}, 'w').close()\n"
+                  "try:\n    time.sleep(120)\n"
+                  f"except KeyboardInterrupt:\n    open({str(stopped)!r}, 'w').write('clean')\n    sys.exit(130)\n")
+    reproduce_code = ("import signal, typer, evaluate\n"
+                      "signal.signal(signal.SIGTERM, signal.default_int_handler)  # as evaluate.py's __main__ does\n"
+                      f"try:\n    evaluate.stage(['-c', {stage_code!r}], 'a stage')\n"
+                      "except typer.Exit as e:  # what typer makes of it in the CLI\n    raise SystemExit(e.exit_code)\n")
+    proc = subprocess.Popen([sys.executable, "-c", reproduce_code], cwd=ROOT, stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True)
+    deadline = time.time() + 60
+    while not ready.exists() and time.time() < deadline:
+        time.sleep(0.1)
+    proc.send_signal(signal.SIGTERM)
+    _, err = proc.communicate(timeout=60)
+    assert proc.returncode == 130 and "interrupted (a stage)" in err, err
+    assert stopped.read_text() == "clean"

@@ -31,6 +31,38 @@ def assert_same_store(a, b):
         assert sa.meta(i) == sb.meta(i)
 
 
+def wait_for_episodes(store: Path, n: int, timeout: float = 300.0) -> None:
+    deadline = time.time() + timeout
+    while time.time() < deadline:
+        try:
+            if len(EpisodeStore.open(store)) >= n:
+                return
+        except ValueError:  # not created yet
+            pass
+        time.sleep(0.2)
+    raise TimeoutError(f"{store} did not reach {n} episodes in {timeout:.0f} s")
+
+
+def children(pid: int) -> list[int]:
+    """Live child processes of pid (Linux /proc)."""
+    kids = []
+    for stat in Path("/proc").glob("[0-9]*/stat"):
+        try:
+            fields = stat.read_text().rsplit(")", 1)[1].split()
+        except OSError:  # exited while we looked
+            continue
+        if int(fields[1]) == pid and fields[0] != "Z":
+            kids.append(int(stat.parent.name))
+    return kids
+
+
+def alive(pid: int) -> bool:
+    try:
+        return Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0] != "Z"
+    except OSError:
+        return False
+
+
 @pytest.fixture(scope="module")
 def plug_store(tmp_path_factory):
     out = tmp_path_factory.mktemp("rec") / "plug.zarr"
@@ -76,14 +108,7 @@ def test_killed_recording_resumes_to_the_same_store(tmp_path, plug_store):
     out = tmp_path / "resumed.zarr"
     cmd = [sys.executable, str(ROOT / "record.py"), "--task", "plug", "--episodes", "2", "--quick", "--out", str(out)]
     proc = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-    deadline = time.time() + 300
-    while time.time() < deadline:  # kill it once the first episode is committed
-        try:
-            if len(EpisodeStore.open(out)) >= 1:
-                break
-        except ValueError:
-            pass
-        time.sleep(0.2)
+    wait_for_episodes(out, 1)  # kill it once the first episode is committed
     os.kill(proc.pid, signal.SIGKILL)
     proc.wait()
     assert len(EpisodeStore.open(out)) == 1
@@ -92,6 +117,25 @@ def test_killed_recording_resumes_to_the_same_store(tmp_path, plug_store):
     result = rec("--task", "plug", "--episodes", 2, "--quick", "--out", out, "--resume")
     assert result.exit_code == 0, result.output
     assert_same_store(plug_store, out)
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="reads child processes from /proc")
+def test_sigterm_keeps_the_recorded_demos_and_stops_the_workers(tmp_path):
+    out = tmp_path / "term.zarr"
+    cmd = [sys.executable, str(ROOT / "record.py"), "--task", "plug", "--episodes", "8", "--quick", "--out", str(out),
+           "--workers", "2"]
+    proc = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    wait_for_episodes(out, 1)
+    workers = children(proc.pid)
+    assert len(workers) >= 2  # the pool's two workers (and perhaps its resource tracker)
+    proc.send_signal(signal.SIGTERM)
+    _, err = proc.communicate(timeout=120)
+    assert proc.returncode == 130 and "interrupted" in err, err
+    assert 1 <= len(EpisodeStore.open(out)) < 8
+    deadline = time.time() + 15
+    while any(alive(w) for w in workers) and time.time() < deadline:
+        time.sleep(0.1)
+    assert not [w for w in workers if alive(w)]
 
 
 @pytest.mark.parametrize("args, message", [

@@ -8,7 +8,7 @@ import pybullet as p
 import pytest
 
 from sim.tasks import TASKS
-from sim.tasks.book import RACK_FRONT, BookTask, tilt
+from sim.tasks.book import BOOK_DEPTH, BOOK_FRONT, RACK_FRONT, BookTask, tilt
 from sim.tasks.geom import MM, rect_minus_holes
 from sim.tasks.standin import FloatingGrip, physics, step
 from sim.tasks.tolerance import CAREFUL, card_trial, centred_config, force_in, insertion_trial
@@ -169,14 +169,15 @@ def test_book_progress_reports_tilt_and_how_far_the_book_is_out(client):
     task = BookTask()
     scene = task.spawn(client, task.held_out_configs()[0], None)
     standing = scene.progress()
-    assert standing["tilt_deg"] < 1.0 and -160 < standing["out_mm"] < -140  # the back is deep in the rack
-    book = scene.books[0]
+    assert standing["tilt_deg"] < 1.0
+    assert standing["out_mm"] == pytest.approx(-(BOOK_FRONT - RACK_FRONT + BOOK_DEPTH) / MM, abs=1.0)  # in the rack
+    book = scene.books[scene.target]
     pos = p.getBasePositionAndOrientation(book, physicsClientId=client)[0]
     p.resetBasePositionAndOrientation(book, pos, p.getQuaternionFromEuler((0, -np.radians(30), 0)),
                                       physicsClientId=client)
     assert scene.progress()["tilt_deg"] == pytest.approx(30.0, abs=0.01)
     p.resetBasePositionAndOrientation(book, (RACK_FRONT - 0.12, 0.0, 0.15), (0, 0, 0, 1), physicsClientId=client)
-    assert scene.progress()["out_mm"] == pytest.approx(120 - 140 / 2, abs=1.0)  # centre 120 mm out, 140 mm deep
+    assert scene.progress()["out_mm"] == pytest.approx((0.12 - BOOK_DEPTH / 2) / MM, abs=1.0)  # centre 120 mm out
 
 
 @pytest.mark.parametrize("name", TASKS)

@@ -120,10 +120,9 @@ class RackScene:
         held = tcp_pos is None or float(np.linalg.norm(pose(self.client, book)[0] - np.asarray(tcp_pos))) < 0.15
         return out and free and held, None
 
-
     def progress(self) -> dict:
         """How far the target book has come, for rollouts that fail: its tilt (deg) and where its back is
-        (mm in front of the rack's front edge: about -140 standing, > OUT_MARGIN once out)."""
+        (mm in front of the rack's front edge: -149 standing, behind the lip, > OUT_MARGIN once out)."""
         book = self.books[self.target]
         back = world_corners(self.client, book)[:, 0].max()
         return {"tilt_deg": tilt(self.client, book), "out_mm": (RACK_FRONT - back) / MM}

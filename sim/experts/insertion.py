@@ -43,11 +43,11 @@ SEARCH_RADIUS = 10 * MM
 ON_TRACK = 1.0 * MM  # the spiral point only advances while the hand is this close to it
 CAUGHT_STEPS = 3  # this many steps held off the spiral: a pin edge may have caught on a hole's rim
 BACK_OFF = 0.3 * MM  # pushing in after a catch, first step back this far from the wall it hooked on
-# A catch that did not go in: feel around the spot out to this radius before going on along the spiral. Plug
-# catches on the face are often the seams between the strip plate's boxes (Bullet gives a blade end crossing
-# y = +-3.675 mm a contact on the next box's side face, which holds it at ~20 N until lifted), so they come
-# 9-15 times in a long search; after a push alone a plug lifted and skipped on, and on held-out configuration
-# 2 the spiral reached only 8.9 mm in 450 steps.
+# A catch that did not go in: feel around the spot out to this radius before going on along the spiral (a
+# blade end on a slot's rim is a millimetre or two from the slot). Added when the strip plate's box seams
+# still caught square blade ends (9-15 catches in a long search; fixed by rounding them, sim/tasks/geom.py):
+# after a push alone a plug lifted and skipped on, and on held-out configuration 2 the spiral reached only
+# 8.9 mm in 450 steps.
 LOCAL_RADIUS = 1.5 * MM
 DROP = 1.5 * MM  # the hand this far below the touch height: the pins are going in
 ON_FACE = 0.2 * MM  # a height this close to the first touch is the face slid on (not a lift, not a dip)
@@ -198,8 +198,8 @@ class InsertionExpert(Expert):
         if self.caught >= CAUGHT_STEPS or dipped:
             # Dipped and held back: a pin tip hooked on the far wall of its hole, so ease back off that wall
             # and push. Dipped: stop dragging sideways (a pin scraping a wall as it drops in digs into it)
-            # and push. Held back on the face (a blade's end on a hole's rim, or on a seam of the plate's boxes,
-            # see LOCAL_RADIUS): a push, then feel around the spot too.
+            # and push. Held back on the face (a blade's end on a hole's rim, see LOCAL_RADIUS): a push, then
+            # feel around the spot too.
             away = (point - tcp[:2]) / max(np.linalg.norm(point - tcp[:2]), 1e-9)
             back = BACK_OFF * away if dipped and self.caught >= CAUGHT_STEPS else 0.0
             self._start_insert(tcp, -back, hooked=True)

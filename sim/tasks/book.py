@@ -203,8 +203,5 @@ class BookTask(Task):
         world.reset_robot(*self.start_pose(), self.opening)
         world.add_step_callback(lambda *_: self.scene.track())
 
-    def on_physics_step(self, world) -> None:
-        self.scene.track()
-
     def status(self, world) -> tuple[bool, str | None]:
         return self.scene.status(world.tcp_pose()[0])

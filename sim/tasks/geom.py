@@ -3,9 +3,17 @@
 Why boxes: PyBullet's concave triangle meshes block holes below ~0.7 mm clearance and convex meshes carry a
 ~0.85 mm collision margin (REFERENCE section 4), so every hole and slot here is the gap left between boxes,
 and every collision feature is >= 2 mm thick (thinner ones are pushed through walls by the solver).
+
+Why a box's bottom may be rounded: a square-edged pin dragged across the seam between two abutting fixture
+boxes stalls there. Resting 0.03 mm deep in box A, it enters box B less deep sideways than downwards, and the
+box-box test, which separates along the axis of least overlap, pushes it back out of B, every step (3 of 6
+drags across the plug strip stalled). A bottom whose ends curve up meets the seam's edge on a slope of a few
+degrees instead; that pin's end is a convex hull, so every body here gets a thin margin (THIN_MARGIN).
 """
 from __future__ import annotations
 
+import os
+import tempfile
 from dataclasses import dataclass
 
 import numpy as np
@@ -29,17 +37,77 @@ class Box:
     rgba: tuple[float, float, float, float] = GREY
     collide: bool = True  # False: seen, not felt (a thinner visual skin over a >= 2 mm collision core)
     visual: bool = True  # False: felt, not seen
+    round_y: float = 0.0  # > 0: the bottom face curves up over its last round_y (m) at both y-ends
 
 
 MAX_SHAPES = 16  # PyBullet silently drops the children of a shape array beyond 16
+ROUND_RADIUS = 8 * MM  # curvature of a rounded end: 1.5 mm of it rises 0.14 mm; a seam meets it at ~6 deg
+HULL_HEIGHT = 1 * MM  # the rounded bottom is a convex hull this tall under the rest of the box
+THIN_MARGIN = 1e-5  # m; PyBullet's default (~1 mm) rounds every box edge a hull meets and fattens the hull
+
+
+def end_profile(half_y: float, round_y: float, segments: int = 8) -> list[tuple[float, float]]:
+    """(y, z) outline of a rounded bottom, counter-clockwise from its -y top corner; z = 0 is the bottom."""
+    flat = half_y - round_y
+    if round_y <= 0 or flat < 0 or round_y ** 2 / (2 * ROUND_RADIUS) >= HULL_HEIGHT:
+        raise ValueError(f"round_y must be in (0, {half_y}] m with its rise below {HULL_HEIGHT} m, got {round_y}")
+    ys = flat + round_y * np.linspace(0.0, 1.0, segments + 1)
+    right = [(float(y), float((y - flat) ** 2 / (2 * ROUND_RADIUS))) for y in ys]
+    left = [(-y, z) for y, z in reversed(right)]
+    return [(-half_y, HULL_HEIGHT)] + left + right + [(half_y, HULL_HEIGHT)]
+
+
+def _hull_file(half_x: float, outline) -> str:
+    """A Wavefront file of the outline extruded across x (PyBullet reads convex meshes only from files)."""
+    n = len(outline)
+    verts = [(sx * half_x, y, z) for sx in (-1, 1) for y, z in outline]
+    faces = [list(range(n, 0, -1)), list(range(n + 1, 2 * n + 1))]
+    faces += [[i + 1, (i + 1) % n + 1, (i + 1) % n + 1 + n, i + 1 + n] for i in range(n)]
+    fd, path = tempfile.mkstemp(suffix=".obj", prefix="visk_hull_")
+    with os.fdopen(fd, "w") as f:
+        f.writelines(f"v {x:.9g} {y:.9g} {z:.9g}\n" for x, y, z in verts)
+        f.writelines("f " + " ".join(map(str, face)) + "\n" for face in faces)
+    return path
+
+
+def _collision_pieces(b: Box) -> list[tuple]:
+    """(shape type, half extents, position, mesh file) of a box: itself, or a box over a rounded hull."""
+    if b.round_y <= 0:
+        return [(p.GEOM_BOX, b.half, b.pos, "")]
+    hx, hy, hz = b.half
+    x, y, z = b.pos
+    upper = (p.GEOM_BOX, (hx, hy, hz - HULL_HEIGHT / 2), (x, y, z + HULL_HEIGHT / 2), "")
+    return [upper, (p.GEOM_MESH, (0.0, 0.0, 0.0), (x, y, z - hz), _hull_file(hx, end_profile(hy, b.round_y)))]
+
+
+def _thin_margin(client: int, shape: int) -> None:
+    """Give every child of a collision shape THIN_MARGIN.
+
+    changeDynamics sets it only on a body's base, so the shape is lent to a throwaway body's base first; the
+    margin stays with the shape, which the real body's base or link then uses.
+    """
+    tmp = p.createMultiBody(0.0, shape, physicsClientId=client)
+    p.changeDynamics(tmp, -1, collisionMargin=THIN_MARGIN, physicsClientId=client)
+    p.removeBody(tmp, physicsClientId=client)
 
 
 def _shape_arrays(client: int, boxes: list[Box]) -> tuple[int, int, list[Box]]:
-    col = [b for b in boxes if b.collide]
+    col = [piece for b in boxes if b.collide for piece in _collision_pieces(b)]
+    if len(col) > MAX_SHAPES:
+        raise ValueError(f"a shape array takes at most {MAX_SHAPES} collision shapes, got {len(col)}")
     vis = [b for b in boxes if b.visual]
-    cid = p.createCollisionShapeArray([p.GEOM_BOX] * len(col), halfExtents=[b.half for b in col],
-                                      collisionFramePositions=[b.pos for b in col],
-                                      physicsClientId=client) if col else -1
+    cid = -1
+    if col:
+        types, halves, poss, files = zip(*col)
+        try:
+            cid = p.createCollisionShapeArray(list(types), halfExtents=list(halves), fileNames=list(files),
+                                              meshScales=[(1, 1, 1)] * len(col), collisionFramePositions=list(poss),
+                                              physicsClientId=client)
+        finally:
+            for path in files:
+                if path:
+                    os.unlink(path)
+        _thin_margin(client, cid)
     vid = p.createVisualShapeArray([p.GEOM_BOX] * len(vis), halfExtents=[b.half for b in vis],
                                    visualFramePositions=[b.pos for b in vis], physicsClientId=client) if vis else -1
     return cid, vid, vis
@@ -70,6 +138,39 @@ def compound_body(client: int, boxes: list[Box], pos, quat=(0, 0, 0, 1), mass: f
             p.changeVisualShape(body, link, shapeIndex=i, rgbaColor=b.rgba, physicsClientId=client)
         p.changeDynamics(body, link, lateralFriction=friction, physicsClientId=client)
     return body
+
+
+STALE_NORMAL_COS = float(np.cos(np.radians(3.0)))  # a kept contact normal this far off every fresh one is stale
+FRESH_DISTANCE = 0.5 * MM  # how far apart a fresh query looks for the shapes' nearest points
+# Bullet's filter of a static body (StaticFilter; its mask: everything but other static bodies), set on a fixture
+# whose contacts are remade, so that switching its mask off and back on restores exactly what it was.
+STATIC_GROUP, STATIC_MASK = 2, -1 ^ 2
+
+
+def set_static_filter(client: int, body: int) -> None:
+    for link in range(-1, p.getNumJoints(body, physicsClientId=client)):
+        p.setCollisionFilterGroupMask(body, link, STATIC_GROUP, STATIC_MASK, physicsClientId=client)
+
+
+def remake_stale_contacts(client: int, held: int, fixture: int) -> None:
+    """Drop the held body's contacts with a fixture link whose normal a fresh query does not find; the next step
+    remakes them.
+
+    Bullet keeps a contact point, its normal included, while its two points stay close, however the bodies move
+    meanwhile. A pin's end that met a plate seam's edge is then pushed back along that edge normal for as long
+    as it is dragged on (every drag across a seam stalled), where a fresh query finds the curved end resting on
+    the edge a few degrees off vertical. The fixture link's filter is switched off and on, not the pair's:
+    that would drop every contact of the held body, the fingertips' too (PyBullet cleans the whole proxy).
+    """
+    kept = [c for c in p.getContactPoints(bodyA=held, bodyB=fixture, physicsClientId=client) if c[8] <= 0.0]
+    if not kept:
+        return
+    found = {}
+    for f in p.getClosestPoints(held, fixture, FRESH_DISTANCE, physicsClientId=client):
+        found.setdefault(f[4], []).append(f[7])
+    for link in {c[4] for c in kept if not any(np.dot(n, c[7]) > STALE_NORMAL_COS for n in found.get(c[4], []))}:
+        p.setCollisionFilterGroupMask(fixture, link, STATIC_GROUP, 0, physicsClientId=client)
+        p.setCollisionFilterGroupMask(fixture, link, STATIC_GROUP, STATIC_MASK, physicsClientId=client)
 
 
 def box_between(lo, hi, rgba=GREY, collide=True, visual=True) -> Box:

@@ -13,7 +13,7 @@ import pybullet as p
 
 from sim.tasks.base import Task
 from sim.tasks.geom import MM, Box, angle_deg, box_corners, check_variation, compound_body, grasp_pose_in_tcp, \
-    penetration, pose, rot, to_local, to_world, touching, yaw_quat
+    penetration, pose, remake_stale_contacts, rot, set_static_filter, to_local, to_world, touching, yaw_quat
 
 DOWN_TCP = tuple(p.getQuaternionFromEuler((np.pi, 0.0, 0.0)))  # TCP z down, TCP x = world x
 DROP_DISTANCE = 15 * MM  # pinch point this far from the TCP: the object has left the fingers
@@ -47,9 +47,17 @@ class InsertionScene:
     tilt_max: float = 4.0  # a 16 mm blade in a 0.5 mm-a-side slot cannot tilt more than 3.6 deg
     pen_max: float = 0.5 * MM
     max_pen: float = 0.0
+    # Rounded pins slide over plate seams only if the contacts their ends made with a seam's edge are remade.
+    # Square ones are left alone: made afresh at a seam, a box-box contact is the side face's again (the
+    # axis of least overlap); remade before every control step they stalled in 4 of 5 drags across the
+    # strip, against 3 of 5 left alone.
+    remake_stale: bool = False
 
     def track(self) -> None:
+        """After every physics step: the episode's deepest penetration, and stale seam contacts remade."""
         self.max_pen = max(self.max_pen, penetration(self.client, self.held, self.fixture))
+        if self.remake_stale:
+            remake_stale_contacts(self.client, self.held, self.fixture)
 
     def measure(self) -> dict:
         """Depth of the shallowest pin tip, worst lateral excess over a hole edge, tilt, episode penetration."""
@@ -141,9 +149,6 @@ class HeldObjectTask(Task):
         # Whether the workcell passes itself to the callback or nothing, the scene tracks the same thing.
         world.add_step_callback(lambda *_: self.scene.track())
 
-    def on_physics_step(self, world) -> None:
-        self.scene.track()
-
     def status(self, world) -> tuple[bool, str | None]:
         return self.scene.status(world.tcp_pose()[0])
 
@@ -166,4 +171,7 @@ def spawn_insertion(client: int, config: dict, tcp_pose, fixture_boxes, held_box
     """Fixture at the configured pose, held object at the TCP, wrapped in an InsertionScene."""
     fixture = compound_body(client, fixture_boxes, *fixture_pose(config), friction=0.4)
     held, grasp = place_held(client, held_boxes, config["grasp"], tcp_pose, mass, friction=1.0)
-    return InsertionScene(client, fixture, held, grasp, opening, pins, holes, top, depth)
+    remake = any(pin.round_y > 0 for pin in pins)
+    if remake:
+        set_static_filter(client, fixture)
+    return InsertionScene(client, fixture, held, grasp, opening, pins, holes, top, depth, remake_stale=remake)

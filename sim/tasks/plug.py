@@ -21,6 +21,7 @@ SOCKET_PITCH = 40 * MM
 N_SOCKETS = 4
 TOP, DEPTH = 38 * MM, 20 * MM  # strip height; socket depth (blades 16 mm, so the plug face seats on the top)
 SEATED = 14 * MM  # blade tips this deep count as inserted (plug face within 2 mm of the strip)
+ROUND_END = 1.5 * MM  # pin tips ground round at their y-ends (0.14 mm rise), so they slide over plate seams
 
 # body half extents (m), colour, blade-pair y offset from the pinch point, ground pin?
 PLUGS = {
@@ -56,11 +57,12 @@ def plug_boxes(variation):
     spec = PLUGS[variation]
     bottom = min(b.pos[2] - b.half[2] for b in spec["body"])
     half = (BLADE[0] / 2, BLADE[1] / 2, BLADE[2] / 2)
-    pins = [Box(half, (sx * BLADE_PITCH / 2, spec["blade_y"], bottom - half[2]), visual=False) for sx in (-1, 1)]
+    pins = [Box(half, (sx * BLADE_PITCH / 2, spec["blade_y"], bottom - half[2]), visual=False, round_y=ROUND_END)
+            for sx in (-1, 1)]
     seen = [Box((BLADE_SEEN / 2, half[1], half[2]), b.pos, METAL, collide=False) for b in pins]
     if spec["ground"]:
         pins.append(Box((GROUND[0] / 2, GROUND[0] / 2, GROUND[1] / 2),
-                        (0.0, spec["blade_y"] - GROUND_OFFSET, bottom - GROUND[1] / 2), METAL))
+                        (0.0, spec["blade_y"] - GROUND_OFFSET, bottom - GROUND[1] / 2), METAL, round_y=ROUND_END))
     return spec["body"] + pins + seen, pins
 
 

@@ -6,6 +6,7 @@ plug/usb/card: the held object hangs on the force-limited stand-in grip (no arm)
 slot but for a lateral error along one fixture axis (card: across the slot, or a yaw error), and is pushed
 straight down, carefully (12 N cap, command at most 1.5 mm ahead) and forcibly (30-80 N, command far ahead,
 also dragged sideways towards the hole). Each row prints what the success check says, and why.
+plug also drags its blades along the strip's face, across the seams between the plate's boxes.
 book: a floating fingertip presses the red book's top edge with a set force and drags it towards the robot.
 """
 from __future__ import annotations
@@ -61,6 +62,25 @@ def insertion_trial(task, error_xy, force, lead, drag=0.0, variation=None, harsh
     push(client, scene, grip, tcp, travel, float(np.linalg.norm(travel)), 0.01, force, lead)
     ok, why = scene.status(grip.tcp_pose()[0])
     out = {**scene.measure(), "ok": ok, "why": why}
+    p.disconnect(client)
+    return out
+
+
+def seam_drag(task, x: float, y_from: float, y_to: float, variation=None) -> dict:
+    """Press the pins on the fixture's face (12 N cap) at x, y_from off their holes (fixture frame, m), then drag
+    them along y to y_to at 10 mm/s, the command at most 1.5 mm ahead; how far they got.
+
+    The face is many abutting boxes: a drag that crosses a seam between two of them and stops is an artefact
+    of the contact model, not a feature of the fixture.
+    """
+    client, _ = physics()
+    scene, tcp = insertion_start(task, client, centred_config(task), variation, (x, y_from))
+    grip = FloatingGrip(client, scene.held, scene.grasp, tcp, start_quat(0.0), CAREFUL["force"])
+    push(client, scene, grip, tcp, (0, 0, -1), LEAD_IN + 1 * MM, 0.01, **CAREFUL)
+    start = np.asarray(grip.tcp_pose()[0]) - [0.0, 0.0, CAREFUL["lead"]]  # keep pressing down while dragging
+    push(client, scene, grip, start, (0, np.sign(y_to - y_from), 0), abs(y_to - y_from), 0.01, **CAREFUL)
+    y = grip.tcp_pose()[0][1] - tcp[1] + y_from
+    out = {"y": float(y), "crossed": abs(y - y_to) < 0.5 * MM, "max_pen": scene.max_pen}
     p.disconnect(client)
     return out
 
@@ -128,6 +148,15 @@ def insertion_report(task, variation=None) -> None:
                     m = insertion_trial(task, (e * MM, 0.0), force, None, drag, variation, harsh)
                     print(f"  {'240' if harsh else '960'} Hz {force:3.0f} N {'drag' if drag else 'down'} x error"
                           f" {e:4.2f} mm: {fmt(m)}")
+
+
+def seam_report(task, variation=None) -> None:
+    print(f"{task.name}: pins pressed on the face (12 N cap) and dragged 16 mm along y across the plate's seams")
+    for x in (-20.0, 20.0):
+        for y_from in (8.0, -8.0):
+            m = seam_drag(task, x * MM, y_from * MM, -y_from * MM, variation)
+            where = "crossed" if m["crossed"] else f"STOPPED at y {m['y'] / MM:6.2f} mm"
+            print(f"  x {x:+5.1f} mm, y {y_from:+4.1f} -> {-y_from:+4.1f} mm: {where}  max pen {m['max_pen'] / MM:4.2f} mm")
 
 
 def card_report(variation=None) -> None:
@@ -214,6 +243,8 @@ def main(argv=None) -> None:
         book_report(args.variation)
     else:
         insertion_report(task, args.variation)
+        if args.task == "plug":  # the strip's seams run across y; the hub's (usb) run along it
+            seam_report(task, args.variation)
 
 
 if __name__ == "__main__":

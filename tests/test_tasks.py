@@ -11,7 +11,8 @@ from sim.tasks import TASKS
 from sim.tasks.book import BOOK_DEPTH, BOOK_FRONT, RACK_FRONT, BookTask, tilt
 from sim.tasks.geom import MM, Box, compound_body, end_profile, rect_minus_holes
 from sim.tasks.standin import FloatingGrip, physics, step
-from sim.tasks.tolerance import CAREFUL, card_trial, centred_config, force_in, insertion_trial, seam_drag
+from sim.tasks.tolerance import CAREFUL, SEAM_DRAGS, card_trial, centred_config, force_in, insertion_trial, \
+    seam_drag
 
 HELD = ("plug", "usb", "card")
 
@@ -111,29 +112,37 @@ def test_straight_push_needs_alignment(name):
     assert not m["ok"] and m["depth"] < 1 * MM
 
 
-@pytest.mark.parametrize("x_mm,y_from,y_to", [(20, 8, -8), (-20, -8, 8)])
-def test_plug_blades_slide_across_the_strip_plate_seams(x_mm, y_from, y_to):
-    """Pressed on the face and dragged, the blades cross the seams at y = +-3.675 mm (square ones stopped there)."""
-    m = seam_drag(TASKS["plug"](), x_mm * MM, y_from * MM, y_to * MM)
-    assert m["crossed"], f"stopped at y = {m['y'] / MM:.2f} mm"
-    assert m["max_pen"] < 0.1 * MM
+@pytest.mark.parametrize("name", ["plug", "usb"])
+def test_pins_slide_across_the_fixture_plate_seams(name):
+    """Pressed on the face and dragged, the pins cross the seams between the plate's boxes (square ones stopped
+    on them: the plug at y = +-3.675 mm, the usb shell at x = +-6.5 mm)."""
+    for a, b in SEAM_DRAGS[name][:2]:
+        m = seam_drag(TASKS[name](), np.array(a) * MM, np.array(b) * MM)
+        assert m["crossed"], f"{a} -> {b} stopped at {m['reached'] / MM} mm"
+        assert m["max_pen"] < 0.1 * MM
 
 
-def test_rounded_end_has_its_designed_shape(client):
-    """A box with round_y: flat in the middle, rising at its ends as designed, in contact too (thin margin)."""
-    half = (1 * MM, 3 * MM, 4 * MM)
-    body = compound_body(client, [Box(half, round_y=1.5 * MM)], (0.0, 0.0, 0.1), mass=0.01)
-    outline = end_profile(half[1], 1.5 * MM)
-    rise = dict(outline[1:-1])  # y -> height above the bottom
+@pytest.mark.parametrize("axis", [0, 1])
+def test_rounded_end_has_its_designed_shape(client, axis):
+    """A box rounded along x or y: flat in the middle, rising at its ends as designed, in contact too (thin margin)."""
+    half = [1 * MM, 1 * MM, 4 * MM]
+    half[axis] = 3 * MM
+    rounded = {("round_x", "round_y")[axis]: 1.5 * MM}
+    body = compound_body(client, [Box(tuple(half), **rounded)], (0.0, 0.0, 0.1), mass=0.01)
+    rise = dict(end_profile(half[axis], 1.5 * MM)[1:-1])  # u -> height above the bottom
     gap = 0.5 * MM
-    for y_edge in np.array([0.0, 2.0, 2.6, 2.95]) * MM:  # a face from y_edge on, gap below the bottom
-        floor = compound_body(client, [Box((0.01, 0.01, 0.01))], (0.0, y_edge + 0.01, 0.1 - half[2] - gap - 0.01))
+    for edge in np.array([0.0, 2.0, 2.6, 2.95]) * MM:  # a face from u = edge on, gap below the bottom
+        centre = np.array([0.0, 0.0, 0.1 - half[2] - gap - 0.01])
+        centre[axis] = edge + 0.01
+        floor = compound_body(client, [Box((0.01, 0.01, 0.01))], tuple(centre), sharp=True)
         d = min(c[8] for c in p.getClosestPoints(body, floor, 0.01, physicsClientId=client))
-        expected = gap + np.interp(y_edge, list(rise), list(rise.values()))
-        assert abs(d - expected) < 0.03 * MM, (y_edge, d / MM, expected / MM)
+        expected = gap + np.interp(edge, list(rise), list(rise.values()))
+        assert abs(d - expected) < 0.03 * MM, (edge, d / MM, expected / MM)
         p.removeBody(floor, physicsClientId=client)
-    with pytest.raises(ValueError, match="round_y"):
-        end_profile(half[1], 3.5 * MM)
+    with pytest.raises(ValueError, match="round_x/round_y"):
+        end_profile(half[axis], 3.5 * MM)
+    with pytest.raises(ValueError, match="not both"):
+        compound_body(client, [Box(tuple(half), round_x=0.5 * MM, round_y=0.5 * MM)], (0.0, 0.0, 0.2))
 
 
 @pytest.mark.parametrize("name,variation", [("plug", None), ("plug", "ground-pin"), ("usb", None),

@@ -8,7 +8,7 @@ Why a box's bottom may be rounded: a square-edged pin dragged across the seam be
 boxes stalls there. Resting 0.03 mm deep in box A, it enters box B less deep sideways than downwards, and the
 box-box test, which separates along the axis of least overlap, pushes it back out of B, every step (3 of 6
 drags across the plug strip stalled). A bottom whose ends curve up meets the seam's edge on a slope of a few
-degrees instead; that pin's end is a convex hull, so every body here gets a thin margin (THIN_MARGIN).
+degrees instead; that pin's end is a convex hull, so it and the fixture it meets get a thin margin.
 """
 from __future__ import annotations
 
@@ -37,30 +37,35 @@ class Box:
     rgba: tuple[float, float, float, float] = GREY
     collide: bool = True  # False: seen, not felt (a thinner visual skin over a >= 2 mm collision core)
     visual: bool = True  # False: felt, not seen
-    round_y: float = 0.0  # > 0: the bottom face curves up over its last round_y (m) at both y-ends
+    round_x: float = 0.0  # > 0: the bottom face curves up over its last round_x (m) at both x-ends
+    round_y: float = 0.0  # the same at both y-ends (a box rounds along one axis only)
 
 
 MAX_SHAPES = 16  # PyBullet silently drops the children of a shape array beyond 16
 ROUND_RADIUS = 8 * MM  # curvature of a rounded end: 1.5 mm of it rises 0.14 mm; a seam meets it at ~6 deg
+ROUND_END = 1.5 * MM  # how much of a pin's end is ground round (plug blades along y, the usb shell along x)
 HULL_HEIGHT = 1 * MM  # the rounded bottom is a convex hull this tall under the rest of the box
 THIN_MARGIN = 1e-5  # m; PyBullet's default (~1 mm) rounds every box edge a hull meets and fattens the hull
 
 
-def end_profile(half_y: float, round_y: float, segments: int = 8) -> list[tuple[float, float]]:
-    """(y, z) outline of a rounded bottom, counter-clockwise from its -y top corner; z = 0 is the bottom."""
-    flat = half_y - round_y
-    if round_y <= 0 or flat < 0 or round_y ** 2 / (2 * ROUND_RADIUS) >= HULL_HEIGHT:
-        raise ValueError(f"round_y must be in (0, {half_y}] m with its rise below {HULL_HEIGHT} m, got {round_y}")
-    ys = flat + round_y * np.linspace(0.0, 1.0, segments + 1)
-    right = [(float(y), float((y - flat) ** 2 / (2 * ROUND_RADIUS))) for y in ys]
-    left = [(-y, z) for y, z in reversed(right)]
-    return [(-half_y, HULL_HEIGHT)] + left + right + [(half_y, HULL_HEIGHT)]
+def end_profile(half: float, length: float, segments: int = 8) -> list[tuple[float, float]]:
+    """(u, z) outline of a bottom rounded over `length` at both ends of its axis u, from its -u top corner;
+    z = 0 is the bottom."""
+    flat = half - length
+    if length <= 0 or flat < 0 or length ** 2 / (2 * ROUND_RADIUS) >= HULL_HEIGHT:
+        raise ValueError(f"round_x/round_y must be in (0, {half}] m with a rise below {HULL_HEIGHT} m, got {length}")
+    us = flat + length * np.linspace(0.0, 1.0, segments + 1)
+    right = [(float(u), float((u - flat) ** 2 / (2 * ROUND_RADIUS))) for u in us]
+    left = [(-u, z) for u, z in reversed(right)]
+    return [(-half, HULL_HEIGHT)] + left + right + [(half, HULL_HEIGHT)]
 
 
-def _hull_file(half_x: float, outline) -> str:
-    """A Wavefront file of the outline extruded across x (PyBullet reads convex meshes only from files)."""
+def _hull_file(outline, axis: int, half_across: float) -> str:
+    """A Wavefront file of the outline (along `axis`, 0 x or 1 y) extruded across the other horizontal axis
+    (PyBullet reads convex meshes only from files)."""
     n = len(outline)
-    verts = [(sx * half_x, y, z) for sx in (-1, 1) for y, z in outline]
+    place = (lambda u, v, z: (u, v, z)) if axis == 0 else (lambda u, v, z: (v, u, z))
+    verts = [place(u, s * half_across, z) for s in (-1, 1) for u, z in outline]
     faces = [list(range(n, 0, -1)), list(range(n + 1, 2 * n + 1))]
     faces += [[i + 1, (i + 1) % n + 1, (i + 1) % n + 1 + n, i + 1 + n] for i in range(n)]
     fd, path = tempfile.mkstemp(suffix=".obj", prefix="visk_hull_")
@@ -72,12 +77,16 @@ def _hull_file(half_x: float, outline) -> str:
 
 def _collision_pieces(b: Box) -> list[tuple]:
     """(shape type, half extents, position, mesh file) of a box: itself, or a box over a rounded hull."""
-    if b.round_y <= 0:
+    if b.round_x <= 0 and b.round_y <= 0:
         return [(p.GEOM_BOX, b.half, b.pos, "")]
+    if b.round_x > 0 and b.round_y > 0:
+        raise ValueError("a box's bottom is rounded along x or along y, not both")
+    axis, length = (0, b.round_x) if b.round_x > 0 else (1, b.round_y)
     hx, hy, hz = b.half
     x, y, z = b.pos
     upper = (p.GEOM_BOX, (hx, hy, hz - HULL_HEIGHT / 2), (x, y, z + HULL_HEIGHT / 2), "")
-    return [upper, (p.GEOM_MESH, (0.0, 0.0, 0.0), (x, y, z - hz), _hull_file(hx, end_profile(hy, b.round_y)))]
+    hull = _hull_file(end_profile(b.half[axis], length), axis, b.half[1 - axis])
+    return [upper, (p.GEOM_MESH, (0.0, 0.0, 0.0), (x, y, z - hz), hull)]
 
 
 def _thin_margin(client: int, shape: int) -> None:
@@ -91,7 +100,7 @@ def _thin_margin(client: int, shape: int) -> None:
     p.removeBody(tmp, physicsClientId=client)
 
 
-def _shape_arrays(client: int, boxes: list[Box]) -> tuple[int, int, list[Box]]:
+def _shape_arrays(client: int, boxes: list[Box], sharp: bool) -> tuple[int, int, list[Box]]:
     col = [piece for b in boxes if b.collide for piece in _collision_pieces(b)]
     if len(col) > MAX_SHAPES:
         raise ValueError(f"a shape array takes at most {MAX_SHAPES} collision shapes, got {len(col)}")
@@ -107,23 +116,28 @@ def _shape_arrays(client: int, boxes: list[Box]) -> tuple[int, int, list[Box]]:
             for path in files:
                 if path:
                     os.unlink(path)
-        _thin_margin(client, cid)
+        if sharp:
+            _thin_margin(client, cid)
     vid = p.createVisualShapeArray([p.GEOM_BOX] * len(vis), halfExtents=[b.half for b in vis],
                                    visualFramePositions=[b.pos for b in vis], physicsClientId=client) if vis else -1
     return cid, vid, vis
 
 
 def compound_body(client: int, boxes: list[Box], pos, quat=(0, 0, 0, 1), mass: float = 0.0,
-                  friction: float = 0.8) -> int:
+                  friction: float = 0.8, sharp: bool = False) -> int:
     """One rigid body made of boxes.
 
     A shape array holds at most 16 boxes, so a static fixture with more is split into fixed, massless links
     (all at the base frame); a moving body must fit in one array, so that its mass and inertia are one base's.
+    sharp: every shape gets THIN_MARGIN, as a body with rounded boxes always does and a fixture they touch must.
+    (Box-box contacts ignore the margin, but a compound's margin moves its bounding box, so other bodies keep
+    the default: their contacts, and every episode recorded before, stay bit-identical.)
     """
     groups = [boxes[i:i + MAX_SHAPES] for i in range(0, len(boxes), MAX_SHAPES)]
     if mass > 0 and len(groups) > 1:
         raise ValueError(f"a moving body takes at most {MAX_SHAPES} boxes, got {len(boxes)}")
-    arrays = [_shape_arrays(client, g) for g in groups]
+    sharp = sharp or any(b.round_x > 0 or b.round_y > 0 for b in boxes)
+    arrays = [_shape_arrays(client, g, sharp) for g in groups]
     n = len(arrays) - 1
     body = p.createMultiBody(mass, arrays[0][0], arrays[0][1], list(pos), list(quat),
                              linkMasses=[0.0] * n, linkCollisionShapeIndices=[a[0] for a in arrays[1:]],

@@ -169,9 +169,9 @@ def fixture_pose(config: dict):
 def spawn_insertion(client: int, config: dict, tcp_pose, fixture_boxes, held_boxes, pins, holes, top: float,
                     depth: float, opening: float, mass: float) -> InsertionScene:
     """Fixture at the configured pose, held object at the TCP, wrapped in an InsertionScene."""
-    fixture = compound_body(client, fixture_boxes, *fixture_pose(config), friction=0.4)
+    remake = any(pin.round_x > 0 or pin.round_y > 0 for pin in pins)
+    fixture = compound_body(client, fixture_boxes, *fixture_pose(config), friction=0.4, sharp=remake)
     held, grasp = place_held(client, held_boxes, config["grasp"], tcp_pose, mass, friction=1.0)
-    remake = any(pin.round_y > 0 for pin in pins)
     if remake:
         set_static_filter(client, fixture)
     return InsertionScene(client, fixture, held, grasp, opening, pins, holes, top, depth, remake_stale=remake)

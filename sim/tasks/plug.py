@@ -8,7 +8,8 @@ Clearance 0.5 mm a side: the feasibility study (REFERENCE 4) found 18/20 with to
 """
 from __future__ import annotations
 
-from sim.tasks.geom import BLACK, DARK, METAL, MM, RED, WHITE, Box, box_between, centred_rect, plate_with_holes
+from sim.tasks.geom import BLACK, DARK, METAL, MM, RED, ROUND_END, WHITE, Box, box_between, centred_rect, \
+    plate_with_holes
 from sim.tasks.held import HeldObjectTask, spawn_insertion
 
 CLEARANCE = 0.5 * MM  # per side
@@ -21,7 +22,6 @@ SOCKET_PITCH = 40 * MM
 N_SOCKETS = 4
 TOP, DEPTH = 38 * MM, 20 * MM  # strip height; socket depth (blades 16 mm, so the plug face seats on the top)
 SEATED = 14 * MM  # blade tips this deep count as inserted (plug face within 2 mm of the strip)
-ROUND_END = 1.5 * MM  # pin tips ground round at their y-ends (0.14 mm rise), so they slide over plate seams
 
 # body half extents (m), colour, blade-pair y offset from the pinch point, ground pin?
 PLUGS = {

@@ -6,7 +6,7 @@ plug/usb/card: the held object hangs on the force-limited stand-in grip (no arm)
 slot but for a lateral error along one fixture axis (card: across the slot, or a yaw error), and is pushed
 straight down, carefully (12 N cap, command at most 1.5 mm ahead) and forcibly (30-80 N, command far ahead,
 also dragged sideways towards the hole). Each row prints what the success check says, and why.
-plug also drags its blades along the strip's face, across the seams between the plate's boxes.
+plug and usb also drag the pins along the fixture's face, across the seams between the plate's boxes.
 book: a floating fingertip presses the red book's top edge with a set force and drags it towards the robot.
 """
 from __future__ import annotations
@@ -66,23 +66,31 @@ def insertion_trial(task, error_xy, force, lead, drag=0.0, variation=None, harsh
     return out
 
 
-def seam_drag(task, x: float, y_from: float, y_to: float, variation=None) -> dict:
-    """Press the pins on the fixture's face (12 N cap) at x, y_from off their holes (fixture frame, m), then drag
-    them along y to y_to at 10 mm/s, the command at most 1.5 mm ahead; how far they got.
+def seam_drag(task, start_xy, end_xy, variation=None) -> dict:
+    """Press the pins on the fixture's face (12 N cap) at start_xy off their holes (fixture frame, m), then drag
+    them in a straight line to end_xy at 10 mm/s, the command at most 1.5 mm ahead; where they got to.
 
-    The face is many abutting boxes: a drag that crosses a seam between two of them and stops is an artefact
-    of the contact model, not a feature of the fixture.
+    The face is many abutting boxes: a drag that stops on a seam between two of them is an artefact of the
+    contact model, not a feature of the fixture.
     """
     client, _ = physics()
-    scene, tcp = insertion_start(task, client, centred_config(task), variation, (x, y_from))
+    scene, tcp = insertion_start(task, client, centred_config(task), variation, start_xy)
     grip = FloatingGrip(client, scene.held, scene.grasp, tcp, start_quat(0.0), CAREFUL["force"])
     push(client, scene, grip, tcp, (0, 0, -1), LEAD_IN + 1 * MM, 0.01, **CAREFUL)
     start = np.asarray(grip.tcp_pose()[0]) - [0.0, 0.0, CAREFUL["lead"]]  # keep pressing down while dragging
-    push(client, scene, grip, start, (0, np.sign(y_to - y_from), 0), abs(y_to - y_from), 0.01, **CAREFUL)
-    y = grip.tcp_pose()[0][1] - tcp[1] + y_from
-    out = {"y": float(y), "crossed": abs(y - y_to) < 0.5 * MM, "max_pen": scene.max_pen}
+    move = np.r_[np.subtract(end_xy, start_xy), 0.0]
+    push(client, scene, grip, start, move, float(np.linalg.norm(move)), 0.01, **CAREFUL)
+    reached = np.asarray(grip.tcp_pose()[0][:2]) - tcp[:2] + start_xy
+    out = {"reached": reached, "crossed": bool(np.linalg.norm(reached - end_xy) < 0.5 * MM),
+           "max_pen": scene.max_pen}
     p.disconnect(client)
     return out
+
+
+# Drags across each insertion fixture's seams (mm off the holes): the strip's run across y, between the slots
+# too; the hub's along y at the ports' x edges, so its drags go along x between two ports.
+SEAM_DRAGS = {"plug": [((x, y), (x, -y)) for x in (-20.0, 20.0) for y in (8.0, -8.0)],
+              "usb": [((x, y), (-x, y)) for y in (-10.0, 10.0) for x in (-12.0, 12.0)]}
 
 
 def force_in(scene, client, error_xy, force: float = 80.0, seconds: float = 0.5):
@@ -151,12 +159,13 @@ def insertion_report(task, variation=None) -> None:
 
 
 def seam_report(task, variation=None) -> None:
-    print(f"{task.name}: pins pressed on the face (12 N cap) and dragged 16 mm along y across the plate's seams")
-    for x in (-20.0, 20.0):
-        for y_from in (8.0, -8.0):
-            m = seam_drag(task, x * MM, y_from * MM, -y_from * MM, variation)
-            where = "crossed" if m["crossed"] else f"STOPPED at y {m['y'] / MM:6.2f} mm"
-            print(f"  x {x:+5.1f} mm, y {y_from:+4.1f} -> {-y_from:+4.1f} mm: {where}  max pen {m['max_pen'] / MM:4.2f} mm")
+    print(f"{task.name}: pins pressed on the face (12 N cap) and dragged 16-24 mm across the plate's seams")
+    for a, b in SEAM_DRAGS[task.name]:
+        m = seam_drag(task, np.array(a) * MM, np.array(b) * MM, variation)
+        x, y = m["reached"] / MM
+        where = "crossed" if m["crossed"] else f"STOPPED at ({x:6.2f}, {y:6.2f}) mm"
+        print(f"  ({a[0]:+5.1f}, {a[1]:+5.1f}) -> ({b[0]:+5.1f}, {b[1]:+5.1f}) mm: {where}"
+              f"  max pen {m['max_pen'] / MM:4.2f} mm")
 
 
 def card_report(variation=None) -> None:
@@ -243,8 +252,7 @@ def main(argv=None) -> None:
         book_report(args.variation)
     else:
         insertion_report(task, args.variation)
-        if args.task == "plug":  # the strip's seams run across y; the hub's (usb) run along it
-            seam_report(task, args.variation)
+        seam_report(task, args.variation)
 
 
 if __name__ == "__main__":

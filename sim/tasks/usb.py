@@ -7,7 +7,7 @@ collision (thick enough not to be pushed through walls); ports clear it by 0.5 m
 """
 from __future__ import annotations
 
-from sim.tasks.geom import BLACK, DARK, METAL, MM, Box, box_between, centred_rect, plate_with_holes
+from sim.tasks.geom import BLACK, DARK, METAL, MM, ROUND_END, Box, box_between, centred_rect, plate_with_holes
 from sim.tasks.held import HeldObjectTask, spawn_insertion
 
 CLEARANCE = 0.5 * MM
@@ -53,7 +53,9 @@ def hub_boxes() -> list[Box]:
 def stick_boxes(variation):
     body = STICKS[variation]
     bottom = min(b.pos[2] - b.half[2] for b in body if b.collide)
-    shell = Box((SHELL[0] / 2, SHELL[1] / 2, SHELL[2] / 2), (0.0, 0.0, bottom - SHELL[2] / 2), METAL)
+    # its x-ends ground round: square, they caught on the hub plate's seams at x = +-6.5 mm (sim/tasks/geom.py)
+    shell = Box((SHELL[0] / 2, SHELL[1] / 2, SHELL[2] / 2), (0.0, 0.0, bottom - SHELL[2] / 2), METAL,
+                round_x=ROUND_END)
     return body + [shell], [shell]
 
 

@@ -40,6 +40,10 @@ class Box:
     round_x: float = 0.0  # > 0: the bottom face curves up over its last round_x (m) at both x-ends
     round_y: float = 0.0  # the same at both y-ends (a box rounds along one axis only)
 
+    @property
+    def rounded(self) -> bool:
+        return self.round_x > 0 or self.round_y > 0
+
 
 MAX_SHAPES = 16  # PyBullet silently drops the children of a shape array beyond 16
 ROUND_RADIUS = 8 * MM  # curvature of a rounded end: 1.5 mm of it rises 0.14 mm; a seam meets it at ~6 deg
@@ -77,7 +81,7 @@ def _hull_file(outline, axis: int, half_across: float) -> str:
 
 def _collision_pieces(b: Box) -> list[tuple]:
     """(shape type, half extents, position, mesh file) of a box: itself, or a box over a rounded hull."""
-    if b.round_x <= 0 and b.round_y <= 0:
+    if not b.rounded:
         return [(p.GEOM_BOX, b.half, b.pos, "")]
     if b.round_x > 0 and b.round_y > 0:
         raise ValueError("a box's bottom is rounded along x or along y, not both")
@@ -131,12 +135,12 @@ def compound_body(client: int, boxes: list[Box], pos, quat=(0, 0, 0, 1), mass: f
     (all at the base frame); a moving body must fit in one array, so that its mass and inertia are one base's.
     sharp: every shape gets THIN_MARGIN, as a body with rounded boxes always does and a fixture they touch must.
     (Box-box contacts ignore the margin, but a compound's margin moves its bounding box, so other bodies keep
-    the default: their contacts, and every episode recorded before, stay bit-identical.)
+    the default: their contacts, and their episodes, stay as they were.)
     """
     groups = [boxes[i:i + MAX_SHAPES] for i in range(0, len(boxes), MAX_SHAPES)]
     if mass > 0 and len(groups) > 1:
         raise ValueError(f"a moving body takes at most {MAX_SHAPES} boxes, got {len(boxes)}")
-    sharp = sharp or any(b.round_x > 0 or b.round_y > 0 for b in boxes)
+    sharp = sharp or any(b.rounded for b in boxes)
     arrays = [_shape_arrays(client, g, sharp) for g in groups]
     n = len(arrays) - 1
     body = p.createMultiBody(mass, arrays[0][0], arrays[0][1], list(pos), list(quat),

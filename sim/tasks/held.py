@@ -49,8 +49,8 @@ class InsertionScene:
     max_pen: float = 0.0
     # Rounded pins slide over plate seams only if the contacts their ends made with a seam's edge are remade.
     # Square ones are left alone: made afresh at a seam, a box-box contact is the side face's again (the
-    # axis of least overlap); remade before every control step they stalled in 4 of 5 drags across the
-    # strip, against 3 of 5 left alone.
+    # axis of least overlap); remade before every control step (by the pair filter, which also dropped the
+    # fingertips' contacts) they stalled in 4 of 5 drags across the strip, against 3 of 5 left alone.
     remake_stale: bool = False
 
     def track(self) -> None:
@@ -169,7 +169,7 @@ def fixture_pose(config: dict):
 def spawn_insertion(client: int, config: dict, tcp_pose, fixture_boxes, held_boxes, pins, holes, top: float,
                     depth: float, opening: float, mass: float) -> InsertionScene:
     """Fixture at the configured pose, held object at the TCP, wrapped in an InsertionScene."""
-    remake = any(pin.round_x > 0 or pin.round_y > 0 for pin in pins)
+    remake = any(pin.rounded for pin in pins)
     fixture = compound_body(client, fixture_boxes, *fixture_pose(config), friction=0.4, sharp=remake)
     held, grasp = place_held(client, held_boxes, config["grasp"], tcp_pose, mass, friction=1.0)
     if remake:

@@ -5,7 +5,7 @@ import pytest
 from sim.env import make_env
 from sim.expert import run_episode
 from sim.experts import make_expert
-from sim.experts.insertion import CAUGHT_STEPS, LOCAL_RADIUS, STALL_STEPS, Spiral, spiral_point
+from sim.experts.insertion import CAUGHT_STEPS, LOCAL_RADIUS, SAME_SPOT, STALL_STEPS, Spiral, spiral_point
 from sim.tasks.geom import MM
 from sim.probe import balanced_accuracy, fit_logistic
 
@@ -120,6 +120,34 @@ def test_usb_search_takes_a_small_dip_below_the_face_for_the_port(usb_searching)
     assert expert.phase == "search"
     expert._search_step(tcp - [0, 0, 0.08 * MM], tcp)  # above the first touch, below the face by more than the dip
     assert expert.phase == "insert"
+
+
+def test_usb_feels_around_a_false_dip_instead_of_pushing_it_again(usb_searching):
+    """A dip whose push stalled starts a local spiral there; the same dip does not end it, one further on does."""
+    expert, tcp = usb_searching
+    expert._start_search(tcp)
+    for _ in range(5):
+        expert._search_step(tcp, tcp)
+    dip = tcp - [0, 0, 0.1 * MM]  # a shell end tilted into the port from the side
+    expert._search_step(dip, dip)
+    assert expert.phase == "insert"
+    for _ in range(STALL_STEPS + 1):  # pushing, going no deeper
+        if expert.phase == "insert":
+            expert._insert_step(dip)
+    assert expert.phase == "search" and expert.spiral.radius == LOCAL_RADIUS
+    expert._search_step(dip, dip)  # still on that dip
+    assert expert.phase == "search"
+    further = dip + [2 * SAME_SPOT, 0, 0]
+    expert._search_step(further, further)
+    assert expert.phase == "insert"
+
+
+def test_usb_expert_inserts_where_it_pushed_a_tilted_shell_over_and_over():
+    """Seed 15: the shell 1-3 mm along x from the port dipped, was pushed, lifted and skipped, until the time ran out."""
+    env = make_env("usb", sensors=(), camera_hz=0)
+    r = run_episode(env, env.task.sample_config(np.random.default_rng(15)), 15)
+    env.close()
+    assert r["success"], f"{r['failure']} after {r['steps']} steps"
 
 
 def test_plug_feels_around_a_catch_on_the_face_before_searching_on():

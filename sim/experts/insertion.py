@@ -52,6 +52,10 @@ LOCAL_RADIUS = 1.5 * MM
 DROP = 1.5 * MM  # the hand this far below the touch height: the pins are going in
 ON_FACE = 0.2 * MM  # a height this close to the first touch is the face slid on (not a lift, not a dip)
 STALL_STEPS = 5  # control steps pushing without going deeper: a false drop
+# A dip this close to where a push just stalled is that same false dip: the feel-around starts on it, so
+# counting it again ended the local spiral at its first step (usb: a shell end tilted into the port from
+# 1-3 mm along x was pushed, lifted and skipped over, again and again, until the episode timed out).
+SAME_SPOT = 0.5 * MM
 LIFT = 1 * MM  # lift this far off a false drop before searching on
 SKIP = 1.5 * MM  # and carry on this far along the spiral, past the false spot
 ROT_STEP = np.radians(2.0)  # rad per control step when turning to the estimated yaw
@@ -104,6 +108,7 @@ class InsertionExpert(Expert):
         self.touch_z = None
         self.best_z = None
         self.stall = 0
+        self.stalled_at = np.full(2, np.inf)
         self.lift_to = None
 
     # --- feedback --------------------------------------------------------------------------------
@@ -189,9 +194,10 @@ class InsertionExpert(Expert):
         if np.linalg.norm((target - tcp)[:2]) > self.drag_lead:
             self.caught = CAUGHT_STEPS
         face = np.median(self.face) if self.face else self.touch_z
-        dipped = tcp[2] < face - self.dip  # a pin tip partly in a hole
-        if abs(tcp[2] - self.touch_z) < ON_FACE and not dipped:
+        low = tcp[2] < face - self.dip  # a pin tip partly in a hole
+        if abs(tcp[2] - self.touch_z) < ON_FACE and not low:
             self.face.append(tcp[2])
+        dipped = low and np.linalg.norm(tcp[:2] - self.stalled_at) > SAME_SPOT  # not the one a push gave up on
         if self.caught >= CAUGHT_STEPS and not dipped and self.lift_on_catch:
             self._lift_and_skip(tcp)
             return np.array([*tcp[:2], self.lift_to]), self.params.contact_speed, None
@@ -217,7 +223,7 @@ class InsertionExpert(Expert):
         else:
             self.stall += 1
         if self.stall > STALL_STEPS:
-            self.caught = 0
+            self.caught, self.stalled_at = 0, tcp[:2].copy()
             if self.hooked and self.main is None:  # a catch: a hole may be a millimetre or two away
                 self.phase, self.main, self.spiral = "search", self.spiral, Spiral(tcp[:2].copy(), LOCAL_RADIUS)
             else:

@@ -170,12 +170,17 @@ def main(
     val_fraction: float = typer.Option(0.1, help="episodes per store held out for validation"),
     checkpoint_every: int = typer.Option(None, help="[default: the preset's]"),
     eval_every: int = typer.Option(None, help="validation and a metrics row every N steps [default: the preset's]"),
+    freeze_skin: bool = typer.Option(False, help="a diagnostic: train a skin policy on each episode's first skin "
+                                     "reading at every step, so that its token never feels a contact (kept out of "
+                                     "the tables)"),
 ):
     try:
         config = visk.make_config(preset, modalities, digit_mode)
     except ValueError as e:
         hint = "--preset" if "preset" in str(e) else "--digit-mode" if "DIGIT" in str(e) else "--modalities"
         raise typer.BadParameter(str(e), param_hint=hint) from None
+    if freeze_skin and "skin" not in config["modalities"]:
+        raise typer.BadParameter("--freeze-skin needs a policy that reads the skin", param_hint="--freeze-skin")
     p = visk.PRESETS[preset]
     steps, batch_size = steps or p.steps, batch_size or p.batch_size
     checkpoint_every, eval_every = checkpoint_every or p.checkpoint_every, eval_every or p.eval_every
@@ -208,6 +213,9 @@ def main(
     val_demos = (sampling.load(stores, [v for _, v in splits], config["modalities"], digit_mode)
                  if main_rank and any(len(v) for _, v in splits) else None)  # rank 0 validates
     stats = sampling.statistics(train_demos)
+    if freeze_skin:
+        train_demos = sampling.frozen_skin(train_demos)
+        val_demos = None if val_demos is None else sampling.frozen_skin(val_demos)
 
     # Same initial weights on every rank; from here each rank draws its own randomness.
     torch.manual_seed(seed)
@@ -238,7 +246,7 @@ def main(
     run = {"data": [str(d) for d in data], "task": task, "sensors": stores[0].attrs["sensors"], "steps": steps, "batch_size": batch_size, "seed": seed,
            "device": str(dev), "world_size": world, "val_fraction": val_fraction, "checkpoint_every": checkpoint_every,
            "eval_every": eval_every, "train_episodes": [t.tolist() for t, _ in splits],
-           "val_episodes": [v.tolist() for _, v in splits]}
+           "val_episodes": [v.tolist() for _, v in splits], "freeze_skin": freeze_skin}
     if main_rank:
         ckpt_dir.mkdir(parents=True, exist_ok=True)
         write_json(out / "config.json", {"model": config, "run": run,

@@ -107,6 +107,13 @@ def load(stores, episode_ids, modalities, digit_mode: str = "raw") -> Demos:
                  end=np.concatenate(parts["end"]))
 
 
+def frozen_skin(demos: Demos) -> Demos:
+    """The same demos with every step's skin reading replaced by its episode's first: a skin token that never
+    feels a contact (the training-side twin of `evaluate.py run --ablate-skin`). The scale still comes from
+    the real readings, so the policy's normalisation is the one a skin policy gets."""
+    return dataclasses.replace(demos, skin=demos.skin[demos.start])
+
+
 def statistics(demos: Demos) -> dict:
     """Normalisation the Policy carries in its buffers, from the training demos only."""
     low, high = demos.actions.min(0), demos.actions.max(0)

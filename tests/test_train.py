@@ -177,6 +177,29 @@ def test_loss_falls_on_a_tiny_store(store_path, tmp_path):
     assert sorted(p.name for p in (tmp_path / "run" / "checkpoints").iterdir()) == ["240.pt", "last.pt"]
 
 
+def test_frozen_skin_keeps_each_episodes_first_reading_and_the_real_scale(store_path):
+    store = EpisodeStore.open(store_path)
+    demos = sampling.load([store], [np.arange(4)], "wrist,skin")
+    frozen = sampling.frozen_skin(demos)
+    np.testing.assert_array_equal(frozen.skin, demos.skin[demos.start])
+    assert len(np.unique(frozen.skin, axis=0)) == 4  # one reading per episode
+    assert not np.array_equal(frozen.skin, demos.skin)  # the synthetic press from step 5 on is gone
+    np.testing.assert_array_equal(sampling.statistics(frozen)["skin_scale"], sampling.statistics(demos)["skin_scale"])
+    np.testing.assert_array_equal(frozen.actions, demos.actions)
+
+
+def test_freeze_skin_run_says_so_and_is_kept_out_of_tables(store_path, tmp_path):
+    import evaluate
+
+    result = run_train(*train_args(store_path, tmp_path / "run", 2, "--freeze-skin"))
+    assert result.exit_code == 0, result.output
+    assert json.loads((tmp_path / "run" / "config.json").read_text())["run"]["freeze_skin"] is True
+    assert evaluate.checkpoint_info(tmp_path / "run")["freeze_skin"] is True
+    assert evaluate.diagnostic({"trained_skin_frozen": True}) and not evaluate.diagnostic({"trained_skin_frozen": False})
+    no_skin = run_train("--data", store_path, "--modalities", "wrist", "--freeze-skin", "--out", tmp_path / "r")
+    assert no_skin.exit_code == 2 and "--freeze-skin needs a policy that reads the skin" in no_skin.output
+
+
 def test_checkpoint_rebuilds_the_policy_without_the_store(store_path, tmp_path):
     assert run_train(*train_args(store_path, tmp_path / "run", 2)).exit_code == 0
     ckpt = torch.load(tmp_path / "run" / "checkpoints" / "last.pt", weights_only=True)

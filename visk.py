@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import zlib
 from pathlib import Path
 
 import numpy as np
@@ -206,10 +207,11 @@ class Trunk(nn.Module):
             if isinstance(m, nn.Linear):
                 nn.init.normal_(m.weight, std=0.02)
                 nn.init.zeros_(m.bias)
-        nn.init.normal_(self.pos, std=0.02)
         for b in self.blocks:
             for proj in (b.attn_proj, b.mlp_proj):
                 nn.init.normal_(proj.weight, std=0.02 / math.sqrt(2 * p.layers))
+        # Last, as its size depends on the inputs: rows with other inputs keep the same block weights.
+        nn.init.normal_(self.pos, std=0.02)
 
     def forward(self, tokens):  # (B, T, token) -> (B, T, width)
         x = self.drop(self.inp(tokens) + self.pos)
@@ -256,16 +258,27 @@ class Policy(nn.Module):
         self.digits = [k for k in keys if k in schema.DIGITS]
         self.use_skin, self.use_proprio = schema.SKIN in keys, "proprio" in keys
         self.chunk, self.history = config["chunk"], p.history
-        self.camera_encoder = ImageEncoder(p)
-        self.digit_encoder = ImageEncoder(p) if self.digits else None
-        self.skin_encoder = mlp_token(schema.SKIN_DIM, p.token) if self.use_skin else None
-        self.proprio_encoder = mlp_token(schema.PROPRIO_DIM, p.token) if self.use_proprio else None
-        self.action_token = nn.Parameter(torch.randn(1, 1, p.token) * 0.02)
+        # Each part draws its initial weights from a stream of its own, so two rows built under one
+        # seed (vision-only and ViSk, say) start their common parts from the same weights: a matched pair.
+        base = int(torch.randint(0, 2**62, ()))
+
+        def own(name, make):
+            with torch.random.fork_rng(devices=[]):
+                torch.manual_seed(base + zlib.crc32(name.encode()))
+                return make()
+
+        self.camera_encoder = own("camera_encoder", lambda: ImageEncoder(p))
+        self.digit_encoder = own("digit_encoder", lambda: ImageEncoder(p)) if self.digits else None
+        self.skin_encoder = own("skin_encoder", lambda: mlp_token(schema.SKIN_DIM, p.token)) if self.use_skin else None
+        self.proprio_encoder = (own("proprio_encoder", lambda: mlp_token(schema.PROPRIO_DIM, p.token))
+                                if self.use_proprio else None)
+        self.action_token = own("action_token", lambda: nn.Parameter(torch.randn(1, 1, p.token) * 0.02))
         self.tokens_per_step = len(self.cameras) + self.use_skin + len(self.digits) + self.use_proprio
-        self.trunk = Trunk(p, self.history * self.tokens_per_step + 1)
-        self.head = nn.Sequential(nn.Linear(p.width, p.head_hidden), nn.ReLU(),
-                                  nn.Linear(p.head_hidden, p.head_hidden), nn.ReLU(),
-                                  nn.Linear(p.head_hidden, schema.ACTION_DIM * self.chunk), nn.Tanh())
+        self.trunk = own("trunk", lambda: Trunk(p, self.history * self.tokens_per_step + 1))
+        self.head = own("head", lambda: nn.Sequential(nn.Linear(p.width, p.head_hidden), nn.ReLU(),
+                                                      nn.Linear(p.head_hidden, p.head_hidden), nn.ReLU(),
+                                                      nn.Linear(p.head_hidden, schema.ACTION_DIM * self.chunk),
+                                                      nn.Tanh()))
         self.register_buffer("action_centre", torch.zeros(schema.ACTION_DIM))
         self.register_buffer("action_half_range", torch.ones(schema.ACTION_DIM))
         self.register_buffer("proprio_mean", torch.zeros(schema.PROPRIO_DIM))

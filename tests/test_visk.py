@@ -57,6 +57,24 @@ def test_history_policy_reads_every_step_of_its_history():
     assert visk.Policy(old).history == 1
 
 
+def test_rows_built_under_one_seed_share_their_common_weights():
+    """Vision-only and ViSk of one seed are a matched pair: only the skin encoder (and the trunk's
+    position rows past the inputs they share) tell them apart at the start of training."""
+    built = {}
+    for modalities in ("cam,wrist", "cam,wrist,skin", "cam,wrist,skin,proprio"):
+        torch.manual_seed(0)
+        built[modalities] = visk.Policy(visk.make_config("quick", modalities)).state_dict()
+    vision, visk_row, with_proprio = built.values()
+    for other in (visk_row, with_proprio):
+        common = [k for k in vision if k != "trunk.pos"]
+        assert all(torch.equal(vision[k], other[k]) for k in common)
+        assert torch.equal(vision["trunk.pos"][:, :2], other["trunk.pos"][:, :2])  # cam, wrist slots
+    assert torch.equal(visk_row["skin_encoder.0.weight"], with_proprio["skin_encoder.0.weight"])
+    torch.manual_seed(1)
+    assert not torch.equal(visk.Policy(visk.make_config("quick", "cam,wrist")).state_dict()["trunk.inp.weight"],
+                           vision["trunk.inp.weight"])
+
+
 def test_paper_preset_has_the_reference_size():
     policy = visk.Policy(visk.make_config("paper", "cam,wrist,skin"))
     count = lambda m: sum(p.numel() for p in m.parameters())

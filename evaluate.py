@@ -223,7 +223,7 @@ def run(
     summary = {"task": task, "tactile": tactile_of(info["modalities"]), "modalities": info["modalities"],
                "preset": info["preset"], "train_seed": info["train_seed"], "variation": variation, "configs": configs,
                "config_seed": config_seed if configs == "random" else None, "skin_instance": skin_instance,
-               "max_steps": jobs[0]["max_steps"], "ablate_skin": ablate_skin, "trained_skin_frozen": info["freeze_skin"],
+               "max_steps": jobs[0]["max_steps"], "ablate_skin": ablate_skin, "freeze_skin": info["freeze_skin"],
                "ensemble_k": ensemble_k, "checkpoint": info["path"], "episodes": len(results), "successes": sum(r["success"] for r in results),
                "results": results}
     out_dir.mkdir(parents=True, exist_ok=True)
@@ -258,7 +258,7 @@ def out_of_10(r: dict) -> float:
 
 def diagnostic(r: dict) -> bool:
     """A run that changed the policy's inputs or execution to test it: never a table cell."""
-    return bool(r.get("ablate_skin")) or bool(r.get("trained_skin_frozen")) or r.get("ensemble_k") is not None
+    return bool(r.get("ablate_skin")) or bool(r.get("freeze_skin")) or r.get("ensemble_k") is not None
 
 
 def table_one(results: list[dict]) -> tuple[str, dict]:

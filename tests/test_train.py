@@ -195,7 +195,7 @@ def test_freeze_skin_run_says_so_and_is_kept_out_of_tables(store_path, tmp_path)
     assert result.exit_code == 0, result.output
     assert json.loads((tmp_path / "run" / "config.json").read_text())["run"]["freeze_skin"] is True
     assert evaluate.checkpoint_info(tmp_path / "run")["freeze_skin"] is True
-    assert evaluate.diagnostic({"trained_skin_frozen": True}) and not evaluate.diagnostic({"trained_skin_frozen": False})
+    assert evaluate.diagnostic({"freeze_skin": True}) and not evaluate.diagnostic({"freeze_skin": False})
     no_skin = run_train("--data", store_path, "--modalities", "wrist", "--freeze-skin", "--out", tmp_path / "r")
     assert no_skin.exit_code == 2 and "--freeze-skin needs a policy that reads the skin" in no_skin.output
 

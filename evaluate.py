@@ -9,7 +9,9 @@
 
 A run's results land in RUN/eval/<name>.json: one row per episode (config id, success, failure,
 steps, wall time, closest_mm: how near the held object came to lining up with its hole or slot
-while at the fixture's face, negative = inside; book instead: tilt_deg and out_mm, the target book's
+while at the fixture's face, negative = inside; plug and usb also face_offset_mm and face_path_mm: the
+median distance of the pins from their holes' centres while at the face, and how far they slid there,
+i.e. where the policy searched and how much; book instead: tilt_deg and out_mm, the target book's
 largest tilt and how far its back came out of the rack) and the aggregate (successes out of the
 episodes run, seeds, skin instance).
 """
@@ -83,6 +85,7 @@ def rollout(job: dict) -> dict:
     tic, steps, failure, success = time.time(), 0, None, False
     closest = np.inf  # m: the held object's smallest excess over its hole or slot edge at the face (plug, usb, card)
     deepest = -np.inf  # m: and how deep it got while lined up (a rollout can line up and never be pushed home)
+    at_face = []  # plug, usb: the pins' offset from their holes (fixture plane) at each step at the face
     furthest = {}  # book: the largest tilt and pull-out of the target book (the scene's progress())
     frames = [] if job["video"] else None
     try:
@@ -105,6 +108,8 @@ def rollout(job: dict) -> dict:
                 m = env.task.scene.measure()
                 if m["depth"] > -AT_FACE:
                     closest = min(closest, m["outside"])
+                    if "offset" in m:
+                        at_face.append(m["offset"])
                 if m["outside"] <= env.task.scene.tol:  # in line with the holes, not down beside the fixture
                     deepest = max(deepest, m["depth"])
             if hasattr(env.task.scene, "progress"):
@@ -118,6 +123,7 @@ def rollout(job: dict) -> dict:
               "steps": steps, "wall_s": round(time.time() - tic, 2),
               "closest_mm": round(closest * 1000, 2) if np.isfinite(closest) else None,
               "deepest_mm": round(deepest * 1000, 2) if np.isfinite(deepest) else None,
+              **face_search(at_face),
               **{k: round(float(v), 1) for k, v in furthest.items()}}
     if frames:
         from data.video import write_episode_video
@@ -126,6 +132,16 @@ def rollout(job: dict) -> dict:
         write_episode_video(job["video"], episode, caption=f"{job['task']} cfg {job['config_id']} "
                             f"{'success' if success else failure}")
     return result
+
+
+def face_search(offsets: list) -> dict:
+    """Offsets (m, fixture plane) at the face -> where the policy searched (median distance from lined up) and
+    how far it slid there, in mm; {} for a task without pins."""
+    if not offsets:
+        return {}
+    o = np.array(offsets)
+    return {"face_offset_mm": round(float(np.median(np.linalg.norm(o, axis=1))) * 1000, 2),
+            "face_path_mm": round(float(np.linalg.norm(np.diff(o, axis=0), axis=1).sum()) * 1000, 1)}
 
 
 def configs_for(task_name: str, which: str, n: int, config_seed: int) -> list[tuple[int, dict]]:
@@ -230,7 +246,10 @@ def run(
     tmp = out_dir / f".{name}.json.tmp"
     tmp.write_text(json.dumps(summary, indent=1))
     tmp.replace(out_dir / f"{name}.json")
-    print(f"{task} {','.join(info['modalities'])}: {summary['successes']}/{len(results)} "
+    face = [r for r in results if "face_offset_mm" in r]
+    searched = (f"; at the face, median over episodes: {np.median([r['face_offset_mm'] for r in face]):.2f} mm "
+                f"from lined up, slid {np.median([r['face_path_mm'] for r in face]):.0f} mm") if face else ""
+    print(f"{task} {','.join(info['modalities'])}: {summary['successes']}/{len(results)}{searched} "
           f"-> {out_dir / f'{name}.json'}")
 
 

@@ -6,6 +6,7 @@ import sys
 import time
 from pathlib import Path
 
+import numpy as np
 import pytest
 import torch
 from typer.testing import CliRunner
@@ -103,3 +104,12 @@ def test_sigterm_to_reproduce_stops_its_running_stage_cleanly(tmp_path):
     _, err = proc.communicate(timeout=60)
     assert proc.returncode == 130 and "interrupted (a stage)" in err, err
     assert stopped.read_text() == "clean"
+
+
+def test_face_search_says_where_and_how_far_the_pins_slid():
+    from evaluate import face_search
+
+    mm = 1e-3
+    got = face_search([np.array([3, 4]) * mm, np.array([3, 4]) * mm, np.array([0, 0]) * mm])
+    assert got == {"face_offset_mm": 5.0, "face_path_mm": 5.0}
+    assert face_search([]) == {}

@@ -9,7 +9,7 @@ import pytest
 
 from sim.tasks import TASKS
 from sim.tasks.book import BOOK_DEPTH, BOOK_FRONT, RACK_FRONT, BookTask, tilt
-from sim.tasks.geom import MM, Box, compound_body, end_profile, rect_minus_holes
+from sim.tasks.geom import MM, Box, compound_body, end_profile, rect_minus_holes, rot
 from sim.tasks.standin import FloatingGrip, physics, step
 from sim.tasks.tolerance import CAREFUL, SEAM_DRAGS, card_trial, centred_config, force_in, insertion_trial, \
     seam_drag
@@ -158,6 +158,23 @@ def test_forced_insertion_rejected_true_one_accepted(name, variation):
         ok, why = scene.status(grip.tcp_pose()[0])
         assert ok == accepted and (accepted or why.startswith("forced")), (error, why)
         p.disconnect(client)
+
+
+@pytest.mark.parametrize("name", ["plug", "usb"])
+def test_measure_gives_the_pins_offset_from_their_holes_in_the_fixture_plane(name):
+    task = TASKS[name]()
+    cfg = centred_config(task)
+    cfg["fixture"]["yaw_deg"] = 30.0  # the offset is the fixture's x, y, not the world's
+    client, _ = physics()
+    scene = task.spawn(client, cfg, None)
+    force_in(scene, client, (0.0, 0.0), seconds=0.0)  # lined up over the holes, at depth, not stepped
+    lined_up = p.getBasePositionAndOrientation(scene.held, physicsClientId=client)
+    fquat = p.getBasePositionAndOrientation(scene.fixture, physicsClientId=client)[1]
+    error = np.array([1.5, -0.7]) * MM
+    shifted = np.asarray(lined_up[0]) + rot(fquat) @ np.r_[error, 0.0]
+    p.resetBasePositionAndOrientation(scene.held, shifted, lined_up[1], physicsClientId=client)
+    np.testing.assert_allclose(scene.measure()["offset"], error, atol=1e-6)
+    p.disconnect(client)
 
 
 def test_card_swipe_check():

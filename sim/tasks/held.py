@@ -60,18 +60,21 @@ class InsertionScene:
             remake_stale_contacts(self.client, self.held, self.fixture)
 
     def measure(self) -> dict:
-        """Depth of the shallowest pin tip, worst lateral excess over a hole edge, tilt, episode penetration."""
+        """Depth of the shallowest pin tip, worst lateral excess over a hole edge, the pin tips' mean offset from
+        their holes' centres in the fixture plane (x, y), tilt, episode penetration."""
         hp, hq = pose(self.client, self.held)
         fp, fq = pose(self.client, self.fixture)
-        depth, outside = np.inf, -np.inf
+        depth, outside, offsets = np.inf, -np.inf, []
         for pin, (x0, x1, y0, y1) in zip(self.pins, self.holes):
             c = box_corners(pin)
             tips = to_local(to_world(c[c[:, 2] <= c[:, 2].min() + 1e-9], hp, hq), fp, fq)
             depth = min(depth, float(self.top - tips[:, 2].max()))
             outside = max(outside, float(np.max([x0 - tips[:, 0], tips[:, 0] - x1, y0 - tips[:, 1],
                                                  tips[:, 1] - y1])))
+            offsets.append(tips[:, :2].mean(0) - [(x0 + x1) / 2, (y0 + y1) / 2])
         tilt = angle_deg(rot(hq)[:, 2], rot(fq)[:, 2])
-        return {"depth": depth, "outside": outside, "tilt": tilt, "max_pen": self.max_pen}
+        return {"depth": depth, "outside": outside, "offset": np.mean(offsets, axis=0), "tilt": tilt,
+                "max_pen": self.max_pen}
 
     def status(self, tcp_pos=None) -> tuple[bool, str | None]:
         m = self.measure()

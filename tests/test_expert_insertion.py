@@ -5,7 +5,7 @@ import pytest
 from sim.env import make_env
 from sim.expert import run_episode
 from sim.experts import make_expert
-from sim.experts.insertion import CAUGHT_STEPS, LOCAL_RADIUS, SAME_SPOT, STALL_STEPS, Spiral, spiral_point
+from sim.experts.insertion import CAUGHT_STEPS, LOCAL_RADIUS, SAME_SPOT, STALL_STEPS, SWEEP_MIN, Spiral, Sweep, spiral_point
 from sim.tasks.geom import MM
 from sim.probe import balanced_accuracy, fit_logistic
 
@@ -73,11 +73,34 @@ def test_spiral_turns_are_one_pitch_apart():
     pitch = 0.9e-3
     a, b = spiral_point(4 * np.pi, pitch), spiral_point(6 * np.pi, pitch)
     assert np.isclose(np.linalg.norm(b) - np.linalg.norm(a), pitch)
-    s = Spiral(np.zeros(2), radius=2e-3)
+    s = Spiral(np.zeros(2), radius=2e-3, pitch=pitch)
     walked = 0
-    while s.advance(1e-4, pitch):
+    while s.advance(1e-4):
         walked += 1
-    assert np.linalg.norm(s.point(pitch)) > 2e-3 and walked > 10
+    assert np.linalg.norm(s.point()) > 2e-3 and walked > 10
+
+
+def test_sweep_slides_straight_and_turns_back_in_at_a_widening_edge():
+    sweep = Sweep(np.zeros(2), radius=6 * MM, pitch=0.6 * MM, rng=np.random.default_rng(0))
+    step, points, headings = 2 * MM, [], []
+    for _ in range(2000):
+        headings.append(sweep.heading.copy())
+        sweep.advance(step)
+        points.append(sweep.point().copy())
+    points, headings = np.array(points), np.array(headings)
+    turned = np.any(headings[1:] != headings[:-1], axis=1)  # advance i turned
+    assert 0.1 < turned.mean() < 0.6  # mostly straight: the next move is the one the hand is making
+    r = np.linalg.norm(points, axis=1)
+    assert r[:5].max() <= SWEEP_MIN + step and r.max() <= 6 * MM + step  # starts narrow, never past the radius
+    out = points[:-1][turned] / r[:-1][turned, None]  # where it turned: it heads back in, within 60 deg
+    assert np.all((headings[1:][turned] * out).sum(1) < -0.49)
+    # it covers the disc: every point within 5 mm is passed within half a millimetre
+    grid = np.stack(np.meshgrid(*2 * [np.linspace(-5, 5, 21) * MM]), -1).reshape(-1, 2)
+    grid = grid[np.linalg.norm(grid, axis=1) <= 5 * MM]
+    start = np.r_[[np.zeros(2)], points[:-1]]
+    fine = start[:, None] + np.linspace(0, 1, 8)[None, :, None] * (points - start)[:, None]  # along each slide
+    near = np.min(np.linalg.norm(fine.reshape(-1, 1, 2) - grid[None], axis=2), axis=0)
+    assert np.all(near < 0.5 * MM)
 
 
 def test_probe_logistic_regression_separates_and_scores():
@@ -134,7 +157,7 @@ def test_usb_feels_around_a_false_dip_instead_of_pushing_it_again(usb_searching)
     for _ in range(STALL_STEPS + 1):  # pushing, going no deeper
         if expert.phase == "insert":
             expert._insert_step(dip)
-    assert expert.phase == "search" and expert.spiral.radius == LOCAL_RADIUS
+    assert expert.phase == "search" and expert.path.radius == LOCAL_RADIUS
     expert._search_step(dip, dip)  # still on that dip
     assert expert.phase == "search"
     further = dip + [2 * SAME_SPOT, 0, 0]
@@ -151,14 +174,14 @@ def test_usb_expert_inserts_where_it_pushed_a_tilted_shell_over_and_over():
 
 
 def test_plug_feels_around_a_catch_on_the_face_before_searching_on():
-    """Held off the spiral on the face (a rim or a plate seam), the plug pushes, then spirals locally at the spot."""
+    """Held off its path on the face (a rim or a plate seam), the plug pushes, then spirals locally at the spot."""
     env = make_env("plug", sensors=(), camera_hz=0)
     obs, info = env.reset(config=env.task.sample_config(np.random.default_rng(0)), seed=0)
     expert = make_expert(env, seed=0)
     expert.reset(obs, info)
     tcp = env.world.tcp_pose()[0]
     expert._start_search(tcp)
-    big = expert.spiral
+    big = expert.path
     held = tcp + [2.0 * MM, 0.0, 0.0]  # 2 mm off the spiral's point, at the touch height: not a dip
     for _ in range(CAUGHT_STEPS):
         expert._search_step(held, held)
@@ -168,8 +191,8 @@ def test_plug_feels_around_a_catch_on_the_face_before_searching_on():
             expert._insert_step(held)
     env.close()
     assert expert.phase == "search"
-    assert expert.main is big and expert.spiral.radius == LOCAL_RADIUS
-    np.testing.assert_allclose(expert.spiral.centre, held[:2])
+    assert expert.main is big and expert.path.radius == LOCAL_RADIUS
+    np.testing.assert_allclose(expert.path.centre, held[:2])
 
 
 def test_usb_expert_inserts_where_dragging_on_forced_the_rim():
@@ -178,3 +201,22 @@ def test_usb_expert_inserts_where_dragging_on_forced_the_rim():
     r = run_episode(env, env.task.sample_config(np.random.default_rng(37)), 37)
     env.close()
     assert r["success"], f"{r['failure']} after {r['steps']} steps"
+
+
+def test_plug_search_keeps_its_direction_from_step_to_step():
+    """What a policy can imitate: most search moves go on within 25 deg of the last (seed 3's spiral: 49 %)."""
+    env = make_env("plug", sensors=(), camera_hz=0)
+    obs, info = env.reset(config=env.task.sample_config(np.random.default_rng(3)), seed=3)
+    expert = make_expert(env, seed=3)
+    expert.reset(obs, info)
+    moves, done = [], False
+    while not done:
+        action = expert.act(obs)
+        if expert.phase == "search":
+            moves.append(action[:2] / np.linalg.norm(action[:2]))
+        obs, _, terminated, truncated, _ = env.step(action)
+        done = terminated or truncated
+    env.close()
+    moves = np.array(moves)
+    assert len(moves) > 50, "seed 3 searches for a while"
+    assert np.mean(np.sum(moves[1:] * moves[:-1], axis=1) > np.cos(np.radians(25))) > 0.6

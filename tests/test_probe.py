@@ -44,7 +44,7 @@ def test_probe_scores_only_labelled_steps():
 
 def test_recorded_plug_episode_skin_feels_pressing():
     # one short plug episode through the real physics and skin model: touch, search, insert
-    runs = [record("plug", episodes=1, seed=1000)[0] for _ in range(2)]
+    runs = [record("plug", episodes=1, seed=1001)[0] for _ in range(2)]  # 77 steps (1000 finds the slots in 41)
     ep = runs[0]
     n = len(ep["phase"])
     assert ep["skin"].shape == (n, SKIN_DIM + 10) and ep["force"].shape == (n,) and len(ep["proprio"]) == n

@@ -1,9 +1,10 @@
-"""The insertion expert for plug and usb: approach, touch, feel around in a spiral, push in when it drops.
+"""The insertion expert for plug and usb: approach, touch, feel around the face, push in when it drops.
 
 A careful teleoperator with a plug in hand: they see the socket only to a few millimetres and do not know
 exactly where the plug sits in the fingers, so they bring it over their best guess, lower it slowly until
-they feel it land on the socket face, then slide it around in a widening spiral while pressing lightly;
-when it drops into the slots they push it home. A drop that does not go on (a blade caught on an edge)
+they feel it land on the socket face, then slide it around while pressing lightly (plug: straight slides
+back and forth across a widening disc, see Sweep; usb: a widening spiral); when it drops into the slots
+they push it home. A drop that does not go on (a blade caught on an edge)
 makes them lift a little and carry on searching.
 
 What it may know (sim/experts/common.py): the socket pose with a person's perception error, drawn once per
@@ -26,8 +27,8 @@ from sim.world import STIFFNESS_POS, matrix_to_rotvec, quat_to_matrix
 ABOVE = 8 * MM  # the descent starts this far above the estimated contact height
 TOUCH_SHEAR = 2.0  # N: a pad-shear change this big (vs the reset baseline) is a touch
 TOUCH_LAG = 1.0 * MM  # or the hand held back this far behind a downward command
-# How to feel around, per task: N pressed, m/s along the spiral, N to push home; whether a catch on the face
-# (held back off the spiral) means lift; the most N the hand may be held back sideways before that counts as
+# How to feel around, per task: N pressed, m/s along the path, N to push home; whether a catch on the face
+# (held back off the path) means lift; the most N the hand may be held back sideways before that counts as
 # a catch; how far below the face a dip starts the insertion, the face being the first touch (ride 0) or the
 # median of the last `ride` heights the hand slid at.
 # A usb shell's 12 mm wide tip tilts into a port it half covers: dragged on at the plug's 8 N and 2 cm/s, or
@@ -36,14 +37,21 @@ TOUCH_LAG = 1.0 * MM  # or the hand held back this far behind a downward command
 # edge it went past 0.5 mm within two or three steps at 3-8 N sideways, and passed over ports with a 0.1 mm
 # dip that a first touch 0.1 mm low hid: the drag limit and the riding height took usb from 45/50 to 48/50
 # (seeds 0-49; 41/50 to 46/50 on seeds 1000-1049) and from 8/10 to 10/10 held-out.
-SEARCH = {"plug": dict(force=8.0, speed=0.02, push=12.0, lift_on_catch=False, drag=np.inf, dip=0.15 * MM, ride=0),
-          "usb": dict(force=3.0, speed=0.01, push=6.0, lift_on_catch=True, drag=3.5, dip=0.06 * MM, ride=5)}
-PITCH_PER_CLEARANCE = 1.4  # spiral pitch / clearance per side (1.8 let the noisy path miss holes)
+# path: how to cover the face around the first touch, "spiral" or "sweep" (see Sweep; usb keeps the spiral its
+# drag limit and riding height were tuned on).
+SEARCH = {"plug": dict(force=8.0, speed=0.02, push=12.0, lift_on_catch=False, drag=np.inf, dip=0.15 * MM, ride=0,
+                       path="sweep"),
+          "usb": dict(force=3.0, speed=0.01, push=6.0, lift_on_catch=True, drag=3.5, dip=0.06 * MM, ride=5,
+                      path="spiral")}
+PITCH_PER_CLEARANCE = 1.4  # spiral pitch (a sweep: its widening) / clearance per side (1.8 let the noisy path miss holes)
 SEARCH_RADIUS = 10 * MM
-ON_TRACK = 1.0 * MM  # the spiral point only advances while the hand is this close to it
-CAUGHT_STEPS = 3  # this many steps held off the spiral: a pin edge may have caught on a hole's rim
+SWEEP_MIN = 5 * MM  # a sweep's disc starts this wide (at 2 mm it turned back every second 2 mm step)
+SWEEP_WIDEN = 1.5  # and widens this much faster than a spiral would cover it (random chords overlap)
+SWEEP_TURN = np.radians(60)  # at the edge, head back in within this angle of the centre
+ON_TRACK = 1.0 * MM  # the path's point only advances while the hand is this close to it
+CAUGHT_STEPS = 3  # this many steps held off the path: a pin edge may have caught on a hole's rim
 BACK_OFF = 0.3 * MM  # pushing in after a catch, first step back this far from the wall it hooked on
-# A catch that did not go in: feel around the spot out to this radius before going on along the spiral (a
+# A catch that did not go in: feel around the spot (a small spiral) out to this radius before going on (a
 # blade end on a slot's rim is a millimetre or two from the slot). Added when the strip plate's box seams
 # still caught square blade ends (9-15 catches in a long search; fixed by rounding them, sim/tasks/geom.py):
 # after a push alone a plug lifted and skipped on, and on held-out configuration 2 the spiral reached only
@@ -57,7 +65,7 @@ STALL_STEPS = 5  # control steps pushing without going deeper: a false drop
 # 1-3 mm along x was pushed, lifted and skipped over, again and again, until the episode timed out).
 SAME_SPOT = 0.5 * MM
 LIFT = 1 * MM  # lift this far off a false drop before searching on
-SKIP = 1.5 * MM  # and carry on this far along the spiral, past the false spot
+SKIP = 1.5 * MM  # and carry on this far along the path, past the false spot
 ROT_STEP = np.radians(2.0)  # rad per control step when turning to the estimated yaw
 
 
@@ -173,22 +181,29 @@ class InsertionExpert(Expert):
     def _start_search(self, tcp) -> None:
         self.phase = "search"
         self.touch_z = tcp[2]
-        self.spiral = Spiral(tcp[:2].copy(), SEARCH_RADIUS)
-        self.main = None  # the big spiral, kept while feeling around a catch
+        self.path = self._main_path(tcp[:2].copy())
+        self.main = None  # the main path, kept while feeling around a catch
         self.caught = 0
         self.face = deque(maxlen=self.ride)  # the last `ride` heights slid at on the face
 
+    def _main_path(self, centre: np.ndarray):
+        if SEARCH[self.env.task.name]["path"] == "sweep":
+            return Sweep(centre, SEARCH_RADIUS, self.pitch, self.rng)
+        return Spiral(centre, SEARCH_RADIUS, self.pitch)
+
     def _search_step(self, tcp, target):
-        """Slide along the spiral, pressing lightly; a drop starts the insertion, a catch a push (usb: a lift)."""
+        """Slide along the path, pressing lightly; a drop starts the insertion, a catch a push (usb: a lift)."""
         if tcp[2] < self.touch_z - DROP:
             self._start_insert(tcp, 0.0, hooked=False)
             return self._insert_step(tcp)
-        point = self.spiral.point(self.pitch)
+        point = self.path.point()
         if np.linalg.norm(tcp[:2] - point) < ON_TRACK:
             self.caught = 0
-            if not self.spiral.advance(self.search_speed / CONTROL_HZ, self.pitch):  # this spiral is used up
-                self.spiral, self.main = self.main or Spiral(self.spiral.centre, SEARCH_RADIUS), None
-            point = self.spiral.point(self.pitch)
+            if not self.path.advance(self.search_speed / CONTROL_HZ):  # this path is used up
+                if self.main:  # the feel-around a catch: back to the main path
+                    self.main.resume(tcp[:2])
+                self.path, self.main = self.main or self._main_path(self.path.centre), None
+            point = self.path.point()
         else:
             self.caught += 1
         if np.linalg.norm((target - tcp)[:2]) > self.drag_lead:
@@ -225,29 +240,82 @@ class InsertionExpert(Expert):
         if self.stall > STALL_STEPS:
             self.caught, self.stalled_at = 0, tcp[:2].copy()
             if self.hooked and self.main is None:  # a catch: a hole may be a millimetre or two away
-                self.phase, self.main, self.spiral = "search", self.spiral, Spiral(tcp[:2].copy(), LOCAL_RADIUS)
+                self.phase, self.main = "search", self.path
+                self.path = Spiral(tcp[:2].copy(), LOCAL_RADIUS, self.pitch)
             else:
                 self._lift_and_skip(tcp)
         xy, self.nudge = tcp[:2] + self.nudge, self.nudge / 2
         return np.array([*xy, tcp[2]]), self.params.contact_speed, self.push_force
 
     def _lift_and_skip(self, tcp) -> None:
-        """Lift clear of the face and search on SKIP further along the spiral, past the spot that held the pins."""
+        """Lift clear of the face and search on SKIP further along the path, past the spot that held the pins."""
         self.phase, self.lift_to = "lift", self.touch_z + LIFT
-        self.spiral.theta += SKIP / max(np.linalg.norm(tcp[:2] - self.spiral.centre), self.pitch)
+        self.path.skip(SKIP, tcp[:2])
 
 
 class Spiral:
     """An Archimedean spiral r = pitch * theta / 2 pi around `centre`, walked out to `radius`."""
 
-    def __init__(self, centre: np.ndarray, radius: float):
-        self.centre, self.radius, self.theta = centre, radius, 0.0
+    def __init__(self, centre: np.ndarray, radius: float, pitch: float):
+        self.centre, self.radius, self.pitch, self.theta = centre, radius, pitch, 0.0
 
-    def point(self, pitch: float) -> np.ndarray:
-        return self.centre + spiral_point(self.theta, pitch)
+    def point(self) -> np.ndarray:
+        return self.centre + spiral_point(self.theta, self.pitch)
 
-    def advance(self, distance: float, pitch: float) -> bool:
+    def advance(self, distance: float) -> bool:
         """Walk `distance` further along; False once past the radius."""
-        r = pitch * self.theta / (2 * np.pi)
-        self.theta += distance / max(r, pitch)
+        r = self.pitch * self.theta / (2 * np.pi)
+        self.theta += distance / max(r, self.pitch)
         return r <= self.radius
+
+    def skip(self, distance: float, hand: np.ndarray) -> None:
+        self.theta += distance / max(np.linalg.norm(hand - self.centre), self.pitch)
+
+    def resume(self, hand: np.ndarray) -> None:
+        """After feeling around a catch: carry on from where the spiral was."""
+
+
+class Sweep:
+    """Straight slides across a disc around `centre`; at its edge, turn back in at a random angle.
+
+    The search a policy can imitate: a spiral's next direction depends on how far along it the hand already
+    is, which one observation does not show, so a policy learns the average of its moves, a wobble in place.
+    A slide's next direction is the one it is going in, which the skin feels (the face's friction shears the
+    pad against the motion) and a single camera frame does not. The disc widens as it is covered, as fast as
+    a spiral of `pitch` would (r = sqrt(travelled * pitch / pi)), up to `radius`.
+    """
+
+    def __init__(self, centre: np.ndarray, radius: float, pitch: float, rng: np.random.Generator):
+        self.centre, self.radius, self.pitch, self.rng = centre, radius, pitch, rng
+        self.pos, self.travelled = centre.copy(), 0.0
+        self.heading = unit(rng.uniform(0, 2 * np.pi))
+
+    def point(self) -> np.ndarray:
+        return self.pos
+
+    def edge(self) -> float:
+        return float(np.clip(SWEEP_WIDEN * np.sqrt(self.travelled * self.pitch / np.pi), SWEEP_MIN, self.radius))
+
+    def advance(self, distance: float) -> bool:
+        """Slide `distance` on; past the edge and going outwards, turn back in. Never used up."""
+        self.pos, self.travelled = self.pos + self.heading * distance, self.travelled + distance
+        out = self.pos - self.centre
+        if np.linalg.norm(out) > self.edge() and out @ self.heading > 0:
+            self._turn_back(out)
+        return True
+
+    def _turn_back(self, out: np.ndarray) -> None:
+        self.heading = unit(np.arctan2(-out[1], -out[0]) + self.rng.uniform(-SWEEP_TURN, SWEEP_TURN))
+
+    def skip(self, distance: float, hand: np.ndarray) -> None:
+        self.pos = hand + self.heading * distance
+
+    def resume(self, hand: np.ndarray) -> None:
+        """After feeling around a catch: slide off the way a turn at the edge would (straight on meets the same
+        catch again: plug seed 1 went back to one slot rim four times)."""
+        self._turn_back(hand - self.centre)
+        self.pos = hand.copy()
+
+
+def unit(angle: float) -> np.ndarray:
+    return np.array([np.cos(angle), np.sin(angle)])

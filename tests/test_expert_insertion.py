@@ -182,7 +182,7 @@ def test_plug_feels_around_a_catch_on_the_face_before_searching_on():
     tcp = env.world.tcp_pose()[0]
     expert._start_search(tcp)
     big = expert.path
-    held = tcp + [2.0 * MM, 0.0, 0.0]  # 2 mm off the spiral's point, at the touch height: not a dip
+    held = tcp + [2.0 * MM, 0.0, 0.0]  # 2 mm off its path's point, at the touch height: not a dip
     for _ in range(CAUGHT_STEPS):
         expert._search_step(held, held)
     assert expert.phase == "insert"

@@ -21,7 +21,7 @@ import pybullet as p
 
 from schema import CONTROL_HZ
 from sim.experts.common import Expert, commanded_pose, perturb_direction, step_toward
-from sim.tasks.geom import MM, box_corners, grasp_pose_in_tcp, pose, yaw_quat
+from sim.tasks.geom import MM, box_corners, grasp_pose_in_tcp, pose, rect_centres, yaw_quat
 from sim.world import STIFFNESS_POS, matrix_to_rotvec, quat_to_matrix
 
 ABOVE = 8 * MM  # the descent starts this far above the estimated contact height
@@ -102,14 +102,14 @@ class InsertionExpert(Expert):
         tip_obj = np.array([tips[:, 0].mean(), tips[:, 1].mean(), tips[:, 2].min()])
         g_pos, g_quat = grasp_pose_in_tcp(0.0, 0.0, 0.0)
         tip_tcp = np.asarray(g_pos) + quat_to_matrix(g_quat) @ tip_obj
-        holes = np.array([[(h[0] + h[1]) / 2, (h[2] + h[3]) / 2] for h in scene.holes]).mean(0)
+        holes = rect_centres(scene.holes).mean(0)
         hole_world = est_pos + quat_to_matrix(yaw_quat(est_yaw)) @ np.array([holes[0], holes[1], scene.top])
         self.goal = hole_world - self.goal_rot @ tip_tcp  # TCP position with the tips just on the face
 
         self.pitch = PITCH_PER_CLEARANCE * clearance_of(scene)
         style = SEARCH[self.env.task.name]
         self.search_force, self.search_speed, self.push_force = style["force"], style["speed"], style["push"]
-        self.lift_on_catch = style["lift_on_catch"]
+        self.lift_on_catch, self.sweep = style["lift_on_catch"], style["path"] == "sweep"
         self.drag_lead, self.dip, self.ride = style["drag"] / STIFFNESS_POS, style["dip"], style["ride"]
         self.baseline = self._shear()
         self.phase = "approach"
@@ -187,7 +187,7 @@ class InsertionExpert(Expert):
         self.face = deque(maxlen=self.ride)  # the last `ride` heights slid at on the face
 
     def _main_path(self, centre: np.ndarray):
-        if SEARCH[self.env.task.name]["path"] == "sweep":
+        if self.sweep:
             return Sweep(centre, SEARCH_RADIUS, self.pitch, self.rng)
         return Spiral(centre, SEARCH_RADIUS, self.pitch)
 

@@ -258,6 +258,11 @@ def centred_rect(cx, cy, wx, wy):
     return (cx - wx / 2, cx + wx / 2, cy - wy / 2, cy + wy / 2)
 
 
+def rect_centres(rects) -> np.ndarray:
+    """(x0, x1, y0, y1) rectangles (holes, slots) -> their (n, 2) centres."""
+    return np.array([[(r[0] + r[1]) / 2, (r[2] + r[3]) / 2] for r in rects])
+
+
 # --- pose math -----------------------------------------------------------------------------------------
 
 def yaw_quat(yaw: float) -> tuple:

@@ -13,7 +13,7 @@ import pybullet as p
 
 from sim.tasks.base import Task
 from sim.tasks.geom import MM, Box, angle_deg, box_corners, check_variation, compound_body, grasp_pose_in_tcp, \
-    penetration, pose, remake_stale_contacts, rot, set_static_filter, to_local, to_world, touching, yaw_quat
+    penetration, pose, rect_centres, remake_stale_contacts, rot, set_static_filter, to_local, to_world, touching, yaw_quat
 
 DOWN_TCP = tuple(p.getQuaternionFromEuler((np.pi, 0.0, 0.0)))  # TCP z down, TCP x = world x
 DROP_DISTANCE = 15 * MM  # pinch point this far from the TCP: the object has left the fingers
@@ -64,16 +64,16 @@ class InsertionScene:
         their holes' centres in the fixture plane (x, y), tilt, episode penetration."""
         hp, hq = pose(self.client, self.held)
         fp, fq = pose(self.client, self.fixture)
-        depth, outside, offsets = np.inf, -np.inf, []
+        depth, outside, tip_centres = np.inf, -np.inf, []
         for pin, (x0, x1, y0, y1) in zip(self.pins, self.holes):
             c = box_corners(pin)
             tips = to_local(to_world(c[c[:, 2] <= c[:, 2].min() + 1e-9], hp, hq), fp, fq)
             depth = min(depth, float(self.top - tips[:, 2].max()))
             outside = max(outside, float(np.max([x0 - tips[:, 0], tips[:, 0] - x1, y0 - tips[:, 1],
                                                  tips[:, 1] - y1])))
-            offsets.append(tips[:, :2].mean(0) - [(x0 + x1) / 2, (y0 + y1) / 2])
+            tip_centres.append(tips[:, :2].mean(0))
         tilt = angle_deg(rot(hq)[:, 2], rot(fq)[:, 2])
-        return {"depth": depth, "outside": outside, "offset": np.mean(offsets, axis=0), "tilt": tilt,
+        return {"depth": depth, "outside": outside, "offset": np.mean(np.array(tip_centres) - rect_centres(self.holes), axis=0), "tilt": tilt,
                 "max_pen": self.max_pen}
 
     def status(self, tcp_pos=None) -> tuple[bool, str | None]:

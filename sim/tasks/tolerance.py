@@ -18,7 +18,7 @@ import pybullet as p
 
 from schema import PHYSICS_HZ
 from sim.tasks.card import FLOOR, SWIPE, TOP as READER_TOP, CardTask, card_boxes
-from sim.tasks.geom import MM, box_corners, rot, yaw_quat
+from sim.tasks.geom import MM, box_corners, rect_centres, rot, yaw_quat
 from sim.tasks.held import start_quat
 from sim.tasks.standin import FloatingGrip, physics, push, step
 
@@ -39,7 +39,7 @@ def insertion_start(task, client, config, variation, error_xy):
     """
     scene = task.spawn(client, config, variation, ((0, 0, 1), start_quat(0.0)))
     pins = np.array([box_corners(b) for b in scene.pins])  # (pins, 8, 3), object frame
-    holes = np.array([[(h[0] + h[1]) / 2, (h[2] + h[3]) / 2] for h in scene.holes])
+    holes = rect_centres(scene.holes)
     f = config["fixture"]
     xy = np.array([f["x"], f["y"]]) + holes.mean(0) - pins[:, :, :2].mean((0, 1)) + np.asarray(error_xy)
     tcp = np.array([xy[0], xy[1], scene.top + LEAD_IN - pins[:, :, 2].min()])
@@ -97,7 +97,7 @@ def force_in(scene, client, error_xy, force: float = 80.0, seconds: float = 0.5)
     """A constructed false insertion: teleport the held object to full depth, error_xy off its holes, so its pins
     sit inside the walls, and hold it there at `force` - what a naive depth check would call inserted."""
     pins = np.array([box_corners(b) for b in scene.pins])
-    holes = np.array([[(h[0] + h[1]) / 2, (h[2] + h[3]) / 2] for h in scene.holes])
+    holes = rect_centres(scene.holes)
     fpos, fquat = p.getBasePositionAndOrientation(scene.fixture, physicsClientId=client)
     local = np.r_[holes.mean(0) - pins[:, :, :2].mean((0, 1)) + np.asarray(error_xy),
                   scene.top - scene.depth - 1 * MM - pins[:, :, 2].min(1).max()]  # shallowest tip

@@ -3,13 +3,14 @@
 \b
     python evaluate.py run --ckpt runs/plug_cam-wrist-skin_quick_s0          # 10 held-out configs
     python evaluate.py run --ckpt RUN --configs random --config-seed 7 --episodes 20
-    python evaluate.py table runs/*                                          # Table I (+ Table II)
+    python evaluate.py table runs/*                                          # Table I (+ II, + each run's rollouts)
     python evaluate.py compare-sensors --task plug runs/*                    # AnySkin vs DIGIT
     python evaluate.py reproduce --quick                                     # record -> train -> evaluate -> table
 
 A run's results land in RUN/eval/<name>.json: one row per episode (config id, success, failure,
 steps, wall time, closest_mm: how near the held object came to lining up with its hole or slot
-while at the fixture's face, negative = inside; plug and usb also face_offset_mm and face_path_mm: the
+while at the fixture's face, negative = inside; lined_up: whether it came within the success check's
+tolerance of it at some step, pushed home or not; plug and usb also face_offset_mm and face_path_mm: the
 median distance of the pins from their holes' centres while at the face, and how far they slid there,
 i.e. where the policy searched and how much; book instead: tilt_deg and out_mm, the target book's
 largest tilt and how far its back came out of the rack) and the aggregate (successes out of the
@@ -122,6 +123,7 @@ def rollout(job: dict) -> dict:
     result = {"config_id": job["config_id"], "seed": job["seed"], "success": bool(success), "failure": failure,
               "steps": steps, "wall_s": round(time.time() - tic, 2),
               "closest_mm": round(closest * 1000, 2) if np.isfinite(closest) else None,
+              **({"lined_up": bool(closest <= env.task.scene.tol)} if hasattr(env.task.scene, "measure") else {}),
               "deepest_mm": round(deepest * 1000, 2) if np.isfinite(deepest) else None,
               **face_search(at_face),
               **{k: round(float(v), 1) for k, v in furthest.items()}}
@@ -249,7 +251,8 @@ def run(
     face = [r for r in results if "face_offset_mm" in r]
     searched = (f"; at the face, median over episodes: {np.median([r['face_offset_mm'] for r in face]):.2f} mm "
                 f"from lined up, slid {np.median([r['face_path_mm'] for r in face]):.0f} mm") if face else ""
-    print(f"{task} {','.join(info['modalities'])}: {summary['successes']}/{len(results)}{searched} "
+    lined_up = f", lined up in {sum(r['lined_up'] for r in results)}" if all("lined_up" in r for r in results) else ""
+    print(f"{task} {','.join(info['modalities'])}: {summary['successes']}/{len(results)}{lined_up}{searched} "
           f"-> {out_dir / f'{name}.json'}")
 
 
@@ -324,6 +327,41 @@ def table_two(results: list[dict]) -> str:
     return "\n".join(lines)
 
 
+def how_run(r: dict) -> str:
+    """What a result changed from a plain held-out evaluation, in words ("" for none)."""
+    notes = [f"variation {r['variation']}" if r["variation"] else "",
+             f"random configs s{r['config_seed']}" if r["configs"] == "random" else "",
+             "trained on a frozen skin" if r.get("freeze_skin") else "",
+             "skin frozen at test" if r.get("ablate_skin") else "",
+             f"ensemble k {r['ensemble_k']:g}" if r.get("ensemble_k") is not None else ""]
+    return ", ".join(n for n in notes if n)
+
+
+def table_runs(results: list[dict]) -> str:
+    """One row per evaluation of a task with holes or a slot: how often its rollouts lined up with them at the
+    face (within the success check's tolerance at some step) against how often they pushed home, and where
+    and how far they searched.
+
+    The paper's mechanism, touch turning an arrival into an insertion, shows as the successes per lined-up
+    rollout; where a row arrives is the median closest_mm.
+    """
+    def median(rows, key):
+        values = [x[key] for x in rows if x.get(key) is not None]
+        return f"{np.median(values):.2f}" if values else "-"
+
+    lines = ["| task | modalities | preset | seed | run as | successes | lined up | median closest_mm | "
+             "median face_offset_mm | median face_path_mm |", "|---|---|---|---|---|---|---|---|---|---|"]
+    key = lambda r: (schema.TASKS.index(r["task"]), r["modalities"], r.get("preset") or "", r["train_seed"],
+                     how_run(r))
+    for r in sorted((r for r in results if any(x.get("closest_mm") is not None for x in r["results"])), key=key):
+        rows = r["results"]
+        lined_up = f"{sum(x['lined_up'] for x in rows)}/{len(rows)}" if all("lined_up" in x for x in rows) else "-"
+        lines.append(f"| {r['task']} | {','.join(r['modalities'])} | {r.get('preset')} | {r['train_seed']} | "
+                     f"{how_run(r) or '-'} | {r['successes']}/{r['episodes']} | {lined_up} | "
+                     f"{median(rows, 'closest_mm')} | {median(rows, 'face_offset_mm')} | {median(rows, 'face_path_mm')} |")
+    return "\n".join(lines) if len(lines) > 2 else ""
+
+
 def bar_chart(cells: dict, path: Path) -> None:
     import matplotlib
 
@@ -360,6 +398,10 @@ def table(runs: list[Path] = typer.Argument(..., help="run folders (their eval/*
     two = table_two(results)
     if two:
         print("\n" + two)
+    runs_text = table_runs(results)
+    if runs_text:
+        print("\nWhere each evaluation's rollouts went (lined up: in line with the holes or slot at the face at some step)\n"
+              + runs_text)
     if cells:
         bar_chart(cells, plot)
         print(f"\nbar chart: {plot}")

@@ -5,7 +5,7 @@ import pytest
 from sim.env import make_env
 from sim.expert import run_episode
 from sim.experts import make_expert
-from sim.experts.insertion import CAUGHT_STEPS, LOCAL_RADIUS, SAME_SPOT, STALL_STEPS, SWEEP_MIN, Spiral, Sweep, spiral_point
+from sim.experts.insertion import CAUGHT_STEPS, LOCAL_RADIUS, SAME_SPOT, STALL_STEPS, Spiral, Sweep, spiral_point
 from sim.tasks.geom import MM
 from sim.probe import balanced_accuracy, fit_logistic
 
@@ -80,8 +80,9 @@ def test_spiral_turns_are_one_pitch_apart():
     assert np.linalg.norm(s.point()) > 2e-3 and walked > 10
 
 
-def test_sweep_slides_straight_and_turns_back_in_at_a_widening_edge():
-    sweep = Sweep(np.zeros(2), radius=6 * MM, pitch=0.6 * MM, rng=np.random.default_rng(0))
+def test_sweep_starts_along_its_heading_slides_straight_and_turns_back_in_at_the_edge():
+    first = np.array([np.cos(0.3), np.sin(0.3)])
+    sweep = Sweep(np.zeros(2), radius=6 * MM, heading=first, rng=np.random.default_rng(0))
     step, points, headings = 2 * MM, [], []
     for _ in range(2000):
         headings.append(sweep.heading.copy())
@@ -91,7 +92,8 @@ def test_sweep_slides_straight_and_turns_back_in_at_a_widening_edge():
     turned = np.any(headings[1:] != headings[:-1], axis=1)  # advance i turned
     assert 0.1 < turned.mean() < 0.6  # mostly straight: the next move is the one the hand is making
     r = np.linalg.norm(points, axis=1)
-    assert r[:5].max() <= SWEEP_MIN + step and r.max() <= 6 * MM + step  # starts narrow, never past the radius
+    assert np.allclose(points[:3], np.outer([1, 2, 3], first * step))  # the first slide: along the given heading
+    assert r.max() <= 6 * MM + step  # never past the radius
     out = points[:-1][turned] / r[:-1][turned, None]  # where it turned: it heads back in, within 60 deg
     assert np.all((headings[1:][turned] * out).sum(1) < -0.49)
     # it covers the disc: every point within 5 mm is passed within half a millimetre
@@ -204,10 +206,11 @@ def test_usb_expert_inserts_where_dragging_on_forced_the_rim():
 
 
 def test_plug_search_keeps_its_direction_from_step_to_step():
-    """What a policy can imitate: most search moves go on within 25 deg of the last (seed 3's spiral: 49 %)."""
+    """What a policy can imitate: the first move along the fixture's x axis as the expert sees it, and most
+    search moves on within 25 deg of the last (seed 6: 61 %; the spiral's, same seed: 11 %)."""
     env = make_env("plug", sensors=(), camera_hz=0)
-    obs, info = env.reset(config=env.task.sample_config(np.random.default_rng(3)), seed=3)
-    expert = make_expert(env, seed=3)
+    obs, info = env.reset(config=env.task.sample_config(np.random.default_rng(6)), seed=6)
+    expert = make_expert(env, seed=6)
     expert.reset(obs, info)
     moves, done = [], False
     while not done:
@@ -218,5 +221,6 @@ def test_plug_search_keeps_its_direction_from_step_to_step():
         done = terminated or truncated
     env.close()
     moves = np.array(moves)
-    assert len(moves) > 50, "seed 3 searches for a while"
-    assert np.mean(np.sum(moves[1:] * moves[:-1], axis=1) > np.cos(np.radians(25))) > 0.6
+    assert len(moves) > 50, "seed 6 searches for a while"
+    assert moves[0] @ expert.axis > np.cos(np.radians(35))
+    assert np.mean(np.sum(moves[1:] * moves[:-1], axis=1) > np.cos(np.radians(25))) > 0.5

@@ -3,7 +3,7 @@
 A careful teleoperator with a plug in hand: they see the socket only to a few millimetres and do not know
 exactly where the plug sits in the fingers, so they bring it over their best guess, lower it slowly until
 they feel it land on the socket face, then slide it around while pressing lightly (plug: straight slides
-back and forth across a widening disc, see Sweep; usb: a widening spiral); when it drops into the slots
+back and forth across a disc, see Sweep; usb: a widening spiral); when it drops into the slots
 they push it home. A drop that does not go on (a blade caught on an edge)
 makes them lift a little and carry on searching.
 
@@ -43,10 +43,9 @@ SEARCH = {"plug": dict(force=8.0, speed=0.02, push=12.0, lift_on_catch=False, dr
                        path="sweep"),
           "usb": dict(force=3.0, speed=0.01, push=6.0, lift_on_catch=True, drag=3.5, dip=0.06 * MM, ride=5,
                       path="spiral")}
-PITCH_PER_CLEARANCE = 1.4  # spiral pitch (a sweep: its widening) / clearance per side (1.8 let the noisy path miss holes)
+PITCH_PER_CLEARANCE = 1.4  # spiral pitch / clearance per side (1.8 let the noisy path miss holes)
 SEARCH_RADIUS = 10 * MM
-SWEEP_MIN = 5 * MM  # a sweep's disc starts this wide (at 2 mm it turned back every second 2 mm step)
-SWEEP_WIDEN = 1.5  # and widens this much faster than a spiral would cover it (random chords overlap)
+SWEEP_RADIUS = 8 * MM  # a sweep's disc: over two sigma of where the pins land (perception 2.5 mm, grip +-3 mm along x)
 SWEEP_TURN = np.radians(60)  # at the edge, head back in within this angle of the centre
 ON_TRACK = 1.0 * MM  # the path's point only advances while the hand is this close to it
 CAUGHT_STEPS = 3  # this many steps held off the path: a pin edge may have caught on a hole's rim
@@ -92,6 +91,7 @@ class InsertionExpert(Expert):
         fix_yaw = p.getEulerFromQuaternion(fix_quat)[2]
         est_pos = np.asarray(fix_pos) + self.rng.normal(0, prm.perception_mm * MM, 3)
         est_yaw = fix_yaw + np.radians(self.rng.normal(0, prm.perception_yaw_deg))
+        self.axis = unit(est_yaw)  # the fixture's x axis as seen: a sweep's first slide goes along it
 
         # The hand's goal orientation: fingers down, turned by the estimated fixture yaw.
         _, start_quat = self.env.task.start_pose()
@@ -188,7 +188,7 @@ class InsertionExpert(Expert):
 
     def _main_path(self, centre: np.ndarray):
         if self.sweep:
-            return Sweep(centre, SEARCH_RADIUS, self.pitch, self.rng)
+            return Sweep(centre, SWEEP_RADIUS, self.axis, self.rng)
         return Spiral(centre, SEARCH_RADIUS, self.pitch)
 
     def _search_step(self, tcp, target):
@@ -276,31 +276,30 @@ class Spiral:
 
 
 class Sweep:
-    """Straight slides across a disc around `centre`; at its edge, turn back in at a random angle.
+    """Straight slides across a disc around `centre`, the first along `heading`; at the edge, turn back in.
 
-    The search a policy can imitate: a spiral's next direction depends on how far along it the hand already
-    is, which one observation does not show, so a policy learns the average of its moves, a wobble in place.
-    A slide's next direction is the one it is going in, which the skin feels (the face's friction shears the
-    pad against the motion) and a single camera frame does not. The disc widens as it is covered, as fast as
-    a spiral of `pitch` would (r = sqrt(travelled * pitch / pi)), up to `radius`.
+    The search a policy can imitate from one observation: a spiral's next direction depends on how far along
+    it the hand already is, which one observation does not show, so a policy learns the average of its moves,
+    a wobble in place. A slide's next direction is the one it is going in, which the skin feels (the face's
+    friction shears the pad against the motion) and a single camera frame does not. What starts and turns
+    the slides is what a policy can see too: the first goes along the fixture's x axis (from a random
+    heading a policy learns the demos' mean first move, zero, and never starts the slide whose shear would
+    tell it where to go on), and they turn at a fixed distance from where the hand first touched, near the
+    holes as seen (a disc that widened with the distance slid turned where no observation shows).
     """
 
-    def __init__(self, centre: np.ndarray, radius: float, pitch: float, rng: np.random.Generator):
-        self.centre, self.radius, self.pitch, self.rng = centre, radius, pitch, rng
-        self.pos, self.travelled = centre.copy(), 0.0
-        self.heading = unit(rng.uniform(0, 2 * np.pi))
+    def __init__(self, centre: np.ndarray, radius: float, heading: np.ndarray, rng: np.random.Generator):
+        self.centre, self.radius, self.rng = centre, radius, rng
+        self.pos, self.heading = centre.copy(), np.asarray(heading, float)
 
     def point(self) -> np.ndarray:
         return self.pos
 
-    def edge(self) -> float:
-        return float(np.clip(SWEEP_WIDEN * np.sqrt(self.travelled * self.pitch / np.pi), SWEEP_MIN, self.radius))
-
     def advance(self, distance: float) -> bool:
         """Slide `distance` on; past the edge and going outwards, turn back in. Never used up."""
-        self.pos, self.travelled = self.pos + self.heading * distance, self.travelled + distance
+        self.pos = self.pos + self.heading * distance
         out = self.pos - self.centre
-        if np.linalg.norm(out) > self.edge() and out @ self.heading > 0:
+        if np.linalg.norm(out) > self.radius and out @ self.heading > 0:
             self._turn_back(out)
         return True
 

@@ -223,4 +223,4 @@ def test_plug_search_keeps_its_direction_from_step_to_step():
     moves = np.array(moves)
     assert len(moves) > 50, "seed 6 searches for a while"
     assert moves[0] @ expert.axis > np.cos(np.radians(35))
-    assert np.mean(np.sum(moves[1:] * moves[:-1], axis=1) > np.cos(np.radians(25))) > 0.5
+    assert np.mean(np.sum(moves[1:] * moves[:-1], axis=1) > np.cos(np.radians(25))) > 0.6

@@ -73,8 +73,8 @@ class InsertionScene:
                                                  tips[:, 1] - y1])))
             tip_centres.append(tips[:, :2].mean(0))
         tilt = angle_deg(rot(hq)[:, 2], rot(fq)[:, 2])
-        return {"depth": depth, "outside": outside, "offset": np.mean(np.array(tip_centres) - rect_centres(self.holes), axis=0), "tilt": tilt,
-                "max_pen": self.max_pen}
+        offset = np.mean(np.array(tip_centres) - rect_centres(self.holes), axis=0)
+        return {"depth": depth, "outside": outside, "offset": offset, "tilt": tilt, "max_pen": self.max_pen}
 
     def status(self, tcp_pos=None) -> tuple[bool, str | None]:
         m = self.measure()

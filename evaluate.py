@@ -137,13 +137,16 @@ def rollout(job: dict) -> dict:
 
 
 def face_search(offsets: list) -> dict:
-    """Offsets (m, fixture plane) at the face -> where the policy searched (median distance from lined up) and
-    how far it slid there, in mm; {} for a task without pins."""
+    """Offsets (m, fixture plane), one per control step at the face -> where the policy searched (median distance
+    from lined up, and the median signed x and y: a plug searching on the next socket reads y ~ -40 mm), how
+    far it slid there (mm) and for how many steps; {} for a task without pins."""
     if not offsets:
         return {}
     o = np.array(offsets)
     return {"face_offset_mm": round(float(np.median(np.linalg.norm(o, axis=1))) * 1000, 2),
-            "face_path_mm": round(float(np.linalg.norm(np.diff(o, axis=0), axis=1).sum()) * 1000, 1)}
+            "face_offset_xy_mm": [round(float(v) * 1000, 2) for v in np.median(o, axis=0)],
+            "face_path_mm": round(float(np.linalg.norm(np.diff(o, axis=0), axis=1).sum()) * 1000, 1),
+            "face_steps": len(o)}
 
 
 def configs_for(task_name: str, which: str, n: int, config_seed: int) -> list[tuple[int, dict]]:
@@ -250,7 +253,8 @@ def run(
     tmp.replace(out_dir / f"{name}.json")
     face = [r for r in results if "face_offset_mm" in r]
     searched = (f"; at the face, median over episodes: {np.median([r['face_offset_mm'] for r in face]):.2f} mm "
-                f"from lined up, slid {np.median([r['face_path_mm'] for r in face]):.0f} mm") if face else ""
+                f"from lined up, slid {np.median([r['face_path_mm'] for r in face]):.0f} mm in "
+                f"{np.median([r['face_steps'] for r in face]):.0f} steps") if face else ""
     lined_up = f", lined up in {sum(r['lined_up'] for r in results)}" if all("lined_up" in r for r in results) else ""
     print(f"{task} {','.join(info['modalities'])}: {summary['successes']}/{len(results)}{lined_up}{searched} "
           f"-> {out_dir / f'{name}.json'}")

@@ -1,0 +1,95 @@
+"""Can the policy's image encoder read where the fixture is, from these demos, at this budget?
+
+    python -m bench.probe_vision --data outputs/reproduce/demos/plug.zarr [--preset quick] [--steps 2000]
+
+The vision-side twin of `python -m sim.probe` (which asks whether the skin feels contact). One preset
+ImageEncoder per camera (cam1-3 and wrist, as a `cam,wrist` policy sees them) and a small head learn to
+regress, from one control step's frames, the fixture's xy on the table ("on the table": every step of an
+episode shares one label, so the demos hold as many labels as episodes) and its xy relative to the TCP
+("from the hand": what a policy servoing to the fixture needs). Training uses the preset's batch size and
+learning rate for --steps steps on all but the last --held-out episodes; the error is then measured on those.
+A policy arriving at the fixture cannot be more precise than its encoder can localise: this bounds it.
+"""
+import sys
+from pathlib import Path
+
+import numpy as np
+import torch
+import torch.nn as nn
+import typer
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+import schema  # noqa: E402
+import visk  # noqa: E402
+from data import sampler as sampling  # noqa: E402
+from data.store import EpisodeStore  # noqa: E402
+
+MODALITIES = "cam,wrist"
+
+
+def labels(store: EpisodeStore, demos: sampling.Demos) -> dict[str, np.ndarray]:
+    """Per step (m): the fixture's xy on the table, and relative to the TCP."""
+    try:
+        fixture = np.array([[store.meta(i)["info"]["config"]["fixture"][k] for k in ("x", "y")]
+                            for i in range(len(store))])
+    except KeyError:
+        raise ValueError(f"{store.path}: its episodes carry no fixture position (info.config.fixture): "
+                         "record them with record.py") from None
+    on_table = fixture[demos.episode]
+    return {"on the table": on_table, "from the hand": on_table - demos.proprio[:, :2]}
+
+
+def fit(demos: sampling.Demos, target: np.ndarray, train: np.ndarray, test: np.ndarray, preset: visk.Preset,
+        steps: int, seed: int) -> np.ndarray:
+    """Train encoders + head on rows `train` to regress target; return the error (m) on rows `test`."""
+    torch.manual_seed(seed)
+    rng = np.random.default_rng(seed)
+    y = torch.tensor(target, dtype=torch.float32)
+    mean, std = y[train].mean(0), y[train].std(0) + 1e-6
+    encoders = nn.ModuleList(visk.ImageEncoder(preset) for _ in schema.CAMERAS)
+    head = nn.Sequential(nn.Linear(len(schema.CAMERAS) * preset.token, preset.head_hidden), nn.ReLU(),
+                         nn.Linear(preset.head_hidden, 2))
+    params = [*encoders.parameters(), *head.parameters()]
+    opt = torch.optim.AdamW(params, lr=preset.lr, weight_decay=preset.weight_decay)
+
+    def predict(rows):
+        return head(torch.cat([enc(visk.images_to_tensor(torch.from_numpy(demos.frames[cam][rows])))
+                               for enc, cam in zip(encoders, schema.CAMERAS)], dim=1))
+
+    for _ in range(steps):
+        rows = rng.choice(train, preset.batch_size)
+        loss = ((predict(rows) - (y[rows] - mean) / std) ** 2).mean()
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+    with torch.no_grad():
+        pred = torch.cat([predict(test[i:i + 64]) for i in range(0, len(test), 64)]) * std + mean
+    return (pred - y[test]).norm(dim=1).numpy()
+
+
+def main(data: Path = typer.Option(..., help="an episode store recorded by record.py"),
+         preset: str = typer.Option("quick", help=f"encoder size, batch and learning rate: {', '.join(visk.PRESETS)}"),
+         steps: int = typer.Option(2000, help="training steps"),
+         held_out: int = typer.Option(6, help="the last this many episodes are the test set"),
+         seed: int = typer.Option(0)):
+    if preset not in visk.PRESETS:
+        raise typer.BadParameter(f"unknown preset {preset!r}; allowed: {', '.join(visk.PRESETS)}", param_hint="--preset")
+    store = EpisodeStore.open(data, mode="r")
+    if not 1 <= held_out < len(store):
+        raise typer.BadParameter(f"must be between 1 and {len(store) - 1} (the store has {len(store)} episodes), "
+                                 f"got {held_out}", param_hint="--held-out")
+    demos = sampling.load([store], [np.arange(len(store))], MODALITIES)
+    is_test = demos.episode >= len(store) - held_out
+    train, test = np.flatnonzero(~is_test), np.flatnonzero(is_test)
+    print(f"{data}: {len(store) - held_out} episodes to fit ({len(train)} steps), {held_out} held out; "
+          f"preset {preset}, {steps} steps of {visk.PRESETS[preset].batch_size}")
+    for name, target in labels(store, demos).items():
+        err = fit(demos, target, train, test, visk.PRESETS[preset], steps, seed) * 1000
+        guess = np.linalg.norm(target[test] - target[train].mean(0), axis=1) * 1000
+        print(f"fixture xy {name}: held-out error median {np.median(err):.1f} mm, 90th pct "
+              f"{np.percentile(err, 90):.1f} mm (the training mean as the guess: median {np.median(guess):.1f} mm)",
+              flush=True)
+
+
+if __name__ == "__main__":
+    typer.run(main)

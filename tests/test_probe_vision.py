@@ -1,0 +1,55 @@
+"""bench/probe_vision.py on a tiny synthetic store: it learns a position the frames show, and says what is wrong."""
+import dataclasses
+
+import numpy as np
+import pytest
+import typer
+from typer.testing import CliRunner
+
+import visk
+from bench import probe_vision
+from data import sampler as sampling
+from data.store import EpisodeStore
+from tests.test_train import synthetic_episode
+
+
+def make_store(path, episodes, with_config=True):
+    """Episodes whose wrist frames show a bright square at the place the 'fixture' is."""
+    store = EpisodeStore.create(path, task="plug", sensors=("skin",), camera_hz=10)
+    rng = np.random.default_rng(0)
+    for i in range(episodes):
+        ep = synthetic_episode(store.key_spec, rng, 12)
+        x, y = ep["action"][0, :2]  # set by the square's place (see synthetic_episode)
+        ep["proprio"][:, :2] = 0.0  # the hand stays put: both labels are the square's place
+        info = {"config": {"fixture": {"x": float(x), "y": float(y), "yaw_deg": 0.0}}} if with_config else {}
+        store.append_episode(ep, seed=i, success=True, info=info)
+    return path
+
+
+def test_the_encoder_learns_to_read_a_place_the_frames_show(tmp_path):
+    store = EpisodeStore.open(make_store(tmp_path / "s.zarr", 24), mode="r")
+    demos = sampling.load([store], [np.arange(24)], probe_vision.MODALITIES)
+    target = probe_vision.labels(store, demos)["on the table"]
+    test = np.flatnonzero(demos.episode >= 18)
+    train = np.flatnonzero(demos.episode < 18)
+    small = dataclasses.replace(visk.PRESETS["quick"], batch_size=8, lr=1e-3)
+    err = probe_vision.fit(demos, target, train, test, small, steps=80, seed=0)
+    guess = np.linalg.norm(target[test] - target[train].mean(0), axis=1)
+    assert np.median(err) < 0.5 * np.median(guess), (np.median(err), np.median(guess))
+    once, twice = (probe_vision.fit(demos, target, train, test, small, steps=3, seed=0) for _ in range(2))
+    assert np.array_equal(once, twice)  # seeded: the same numbers twice
+
+
+def test_a_store_without_fixture_positions_is_refused_by_name(tmp_path):
+    store = EpisodeStore.open(make_store(tmp_path / "s.zarr", 2, with_config=False), mode="r")
+    demos = sampling.load([store], [np.arange(2)], probe_vision.MODALITIES)
+    with pytest.raises(ValueError, match="no fixture position"):
+        probe_vision.labels(store, demos)
+
+
+def test_a_held_out_count_the_store_cannot_give_is_a_usage_error(tmp_path):
+    path = make_store(tmp_path / "s.zarr", 3)
+    app = typer.Typer()
+    app.command()(probe_vision.main)
+    result = CliRunner().invoke(app, ["--data", str(path), "--held-out", "3"])
+    assert result.exit_code == 2 and "between 1 and 2" in result.output, result.output

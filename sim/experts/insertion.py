@@ -39,7 +39,7 @@ TOUCH_LAG = 1.0 * MM  # or the hand held back this far behind a downward command
 # (seeds 0-49; 41/50 to 46/50 on seeds 1000-1049) and from 8/10 to 10/10 held-out.
 # path: how to cover the face around the first touch, "spiral" or "sweep" (see Sweep; usb keeps the spiral its
 # drag limit and riding height were tuned on).
-SEARCH = {"plug": dict(force=8.0, speed=0.01, push=12.0, lift_on_catch=False, drag=np.inf, dip=0.15 * MM, ride=0,
+SEARCH = {"plug": dict(force=8.0, speed=0.02, push=12.0, lift_on_catch=False, drag=np.inf, dip=0.15 * MM, ride=0,
                        path="sweep"),
           "usb": dict(force=3.0, speed=0.01, push=6.0, lift_on_catch=True, drag=3.5, dip=0.06 * MM, ride=5,
                       path="spiral")}

@@ -17,6 +17,7 @@ import numpy as np
 import torch
 import torch.nn as nn
 import typer
+from tqdm import tqdm
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 import schema  # noqa: E402
@@ -40,7 +41,7 @@ def labels(store: EpisodeStore, demos: sampling.Demos) -> dict[str, np.ndarray]:
 
 
 def fit(demos: sampling.Demos, target: np.ndarray, train: np.ndarray, test: np.ndarray, preset: visk.Preset,
-        steps: int, seed: int) -> np.ndarray:
+        steps: int, seed: int, desc: str = "fit") -> np.ndarray:
     """Train encoders + head on rows `train` to regress target; return the error (m) on rows `test`."""
     torch.manual_seed(seed)
     rng = np.random.default_rng(seed)
@@ -56,7 +57,7 @@ def fit(demos: sampling.Demos, target: np.ndarray, train: np.ndarray, test: np.n
         return head(torch.cat([enc(visk.images_to_tensor(torch.from_numpy(demos.frames[cam][rows])))
                                for enc, cam in zip(encoders, schema.CAMERAS)], dim=1))
 
-    for _ in range(steps):
+    for _ in tqdm(range(steps), desc=desc, leave=False):
         rows = rng.choice(train, preset.batch_size)
         loss = ((predict(rows) - (y[rows] - mean) / std) ** 2).mean()
         opt.zero_grad()
@@ -84,7 +85,7 @@ def main(data: Path = typer.Option(..., help="an episode store recorded by recor
     print(f"{data}: {len(store) - held_out} episodes to fit ({len(train)} steps), {held_out} held out; "
           f"preset {preset}, {steps} steps of {visk.PRESETS[preset].batch_size}")
     for name, target in labels(store, demos).items():
-        err = fit(demos, target, train, test, visk.PRESETS[preset], steps, seed) * 1000
+        err = fit(demos, target, train, test, visk.PRESETS[preset], steps, seed, desc=name) * 1000
         guess = np.linalg.norm(target[test] - target[train].mean(0), axis=1) * 1000
         print(f"fixture xy {name}: held-out error median {np.median(err):.1f} mm, 90th pct "
               f"{np.percentile(err, 90):.1f} mm (the training mean as the guess: median {np.median(guess):.1f} mm)",

@@ -26,6 +26,7 @@ from data import sampler as sampling  # noqa: E402
 from data.store import EpisodeStore  # noqa: E402
 
 MODALITIES = "cam,wrist"
+CAMERAS = schema.modality_keys(MODALITIES)
 
 
 def labels(store: EpisodeStore, demos: sampling.Demos) -> dict[str, np.ndarray]:
@@ -47,15 +48,15 @@ def fit(demos: sampling.Demos, target: np.ndarray, train: np.ndarray, test: np.n
     rng = np.random.default_rng(seed)
     y = torch.tensor(target, dtype=torch.float32)
     mean, std = y[train].mean(0), y[train].std(0) + 1e-6
-    encoders = nn.ModuleList(visk.ImageEncoder(preset) for _ in schema.CAMERAS)
-    head = nn.Sequential(nn.Linear(len(schema.CAMERAS) * preset.token, preset.head_hidden), nn.ReLU(),
+    encoders = nn.ModuleList(visk.ImageEncoder(preset) for _ in CAMERAS)
+    head = nn.Sequential(nn.Linear(len(CAMERAS) * preset.token, preset.head_hidden), nn.ReLU(),
                          nn.Linear(preset.head_hidden, 2))
     params = [*encoders.parameters(), *head.parameters()]
     opt = torch.optim.AdamW(params, lr=preset.lr, weight_decay=preset.weight_decay)
 
     def predict(rows):
         return head(torch.cat([enc(visk.images_to_tensor(torch.from_numpy(demos.frames[cam][rows])))
-                               for enc, cam in zip(encoders, schema.CAMERAS)], dim=1))
+                               for enc, cam in zip(encoders, CAMERAS)], dim=1))
 
     for _ in tqdm(range(steps), desc=desc, leave=False):
         rows = rng.choice(train, preset.batch_size)
@@ -75,16 +76,20 @@ def main(data: Path = typer.Option(..., help="an episode store recorded by recor
          seed: int = typer.Option(0)):
     if preset not in visk.PRESETS:
         raise typer.BadParameter(f"unknown preset {preset!r}; allowed: {', '.join(visk.PRESETS)}", param_hint="--preset")
-    store = EpisodeStore.open(data, mode="r")
+    try:  # a missing or foreign store, one without cameras, or without fixture positions
+        store = sampling.open_stores([data], MODALITIES)[0]
+        demos = sampling.load([store], [np.arange(len(store))], MODALITIES)
+        targets = labels(store, demos)
+    except ValueError as e:
+        raise typer.BadParameter(str(e), param_hint="--data") from None
     if not 1 <= held_out < len(store):
         raise typer.BadParameter(f"must be between 1 and {len(store) - 1} (the store has {len(store)} episodes), "
                                  f"got {held_out}", param_hint="--held-out")
-    demos = sampling.load([store], [np.arange(len(store))], MODALITIES)
     is_test = demos.episode >= len(store) - held_out
     train, test = np.flatnonzero(~is_test), np.flatnonzero(is_test)
     print(f"{data}: {len(store) - held_out} episodes to fit ({len(train)} steps), {held_out} held out; "
           f"preset {preset}, {steps} steps of {visk.PRESETS[preset].batch_size}")
-    for name, target in labels(store, demos).items():
+    for name, target in targets.items():
         err = fit(demos, target, train, test, visk.PRESETS[preset], steps, seed, desc=name) * 1000
         guess = np.linalg.norm(target[test] - target[train].mean(0), axis=1) * 1000
         print(f"fixture xy {name}: held-out error median {np.median(err):.1f} mm, 90th pct "

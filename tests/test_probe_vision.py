@@ -45,11 +45,17 @@ def test_a_store_without_fixture_positions_is_refused_by_name(tmp_path):
     demos = sampling.load([store], [np.arange(2)], probe_vision.MODALITIES)
     with pytest.raises(ValueError, match="no fixture position"):
         probe_vision.labels(store, demos)
+    result = CliRunner().invoke(cli(), ["--data", str(store.path)])
+    assert result.exit_code == 2 and "no fixture position" in result.output, result.output
+
+
+def cli() -> typer.Typer:
+    app = typer.Typer()
+    app.command()(probe_vision.main)
+    return app
 
 
 def test_a_held_out_count_the_store_cannot_give_is_a_usage_error(tmp_path):
     path = make_store(tmp_path / "s.zarr", 3)
-    app = typer.Typer()
-    app.command()(probe_vision.main)
-    result = CliRunner().invoke(app, ["--data", str(path), "--held-out", "3"])
+    result = CliRunner().invoke(cli(), ["--data", str(path), "--held-out", "3"])
     assert result.exit_code == 2 and "between 1 and 2" in result.output, result.output

@@ -56,6 +56,12 @@ BACK_OFF = 0.3 * MM  # pushing in after a catch, first step back this far from t
 # after a push alone a plug lifted and skipped on, and on held-out configuration 2 the spiral reached only
 # 8.9 mm in 450 steps.
 LOCAL_RADIUS = 1.5 * MM
+# plug: before that, slide along the slots' long axis (the fixture's y as seen) this far each way from the catch.
+# A blade slid across its slot catches on the slot's far wall wherever its end overlaps the slot in y, up to
+# 7 mm from lined up (a person feels the pin drop into the groove): then x is about right and y is off, which
+# the small spiral does not reach (a trial search in lanes along x, plug seed 0: seven catches 2-4 mm off in y
+# before a lane passed over the slots). With it, seeds 0-24 need a median 63 steps (85 without), all inserted.
+GROOVE = 7 * MM
 DROP = 1.5 * MM  # the hand this far below the touch height: the pins are going in
 ON_FACE = 0.2 * MM  # a height this close to the first touch is the face slid on (not a lift, not a dip)
 STALL_STEPS = 5  # control steps pushing without going deeper: a false drop
@@ -183,6 +189,7 @@ class InsertionExpert(Expert):
         self.touch_z = tcp[2]
         self.path = self._main_path(tcp[:2].copy())
         self.main = None  # the main path, kept while feeling around a catch
+        self.feel = []  # the feel-around's paths still to go
         self.caught = 0
         self.face = deque(maxlen=self.ride)  # the last `ride` heights slid at on the face
 
@@ -200,9 +207,12 @@ class InsertionExpert(Expert):
         if np.linalg.norm(tcp[:2] - point) < ON_TRACK:
             self.caught = 0
             if not self.path.advance(self.search_speed / CONTROL_HZ):  # this path is used up
-                if self.main:  # the feel-around a catch: back to the main path
-                    self.main.resume(tcp[:2])
-                self.path, self.main = self.main or self._main_path(self.path.centre), None
+                if self.feel:  # feeling around a catch: its next path
+                    self.path = self.feel.pop(0)
+                else:
+                    if self.main:  # the feel-around a catch is done: back to the main path
+                        self.main.resume(tcp[:2])
+                    self.path, self.main = self.main or self._main_path(self.path.centre), None
             point = self.path.point()
         else:
             self.caught += 1
@@ -241,7 +251,11 @@ class InsertionExpert(Expert):
             self.caught, self.stalled_at = 0, tcp[:2].copy()
             if self.hooked and self.main is None:  # a catch: a hole may be a millimetre or two away
                 self.phase, self.main = "search", self.path
-                self.path = Spiral(tcp[:2].copy(), LOCAL_RADIUS, self.pitch)
+                self.feel = [Spiral(tcp[:2].copy(), LOCAL_RADIUS, self.pitch)]
+                if self.sweep:
+                    along = np.array([-self.axis[1], self.axis[0]]) * GROOVE
+                    self.feel.insert(0, Slides([tcp[:2] + along, tcp[:2] - along], start=tcp[:2].copy()))
+                self.path = self.feel.pop(0)
             else:
                 self._lift_and_skip(tcp)
         xy, self.nudge = tcp[:2] + self.nudge, self.nudge / 2
@@ -314,6 +328,32 @@ class Sweep:
         catch again: plug seed 1 went back to one slot rim four times)."""
         self._turn_back(hand - self.centre)
         self.pos = hand.copy()
+
+
+class Slides:
+    """Straight slides from `start` through `corners` in turn; used up at the last."""
+
+    def __init__(self, corners: list, start: np.ndarray):
+        self.centre, self.pos, self.corners = start, start, list(corners)
+
+    def point(self) -> np.ndarray:
+        return self.pos
+
+    def advance(self, distance: float) -> bool:
+        while self.corners:
+            to = self.corners[0] - self.pos
+            if np.linalg.norm(to) > distance:
+                self.pos = self.pos + to * distance / np.linalg.norm(to)
+                return True
+            distance -= np.linalg.norm(to)
+            self.pos = self.corners.pop(0)
+        return False
+
+    def skip(self, distance: float, hand: np.ndarray) -> None:
+        self.advance(distance)
+
+    def resume(self, hand: np.ndarray) -> None:
+        """A feel-around path is not resumed."""
 
 
 def unit(angle: float) -> np.ndarray:

@@ -5,7 +5,8 @@ import pytest
 from sim.env import make_env
 from sim.expert import run_episode
 from sim.experts import make_expert
-from sim.experts.insertion import CAUGHT_STEPS, LOCAL_RADIUS, SAME_SPOT, STALL_STEPS, Spiral, Sweep, spiral_point
+from sim.experts.insertion import (CAUGHT_STEPS, GROOVE, LOCAL_RADIUS, SAME_SPOT, STALL_STEPS, Slides, Spiral, Sweep,
+                                    spiral_point)
 from sim.tasks.geom import MM
 from sim.probe import balanced_accuracy, fit_logistic
 
@@ -175,8 +176,19 @@ def test_usb_expert_inserts_where_it_pushed_a_tilted_shell_over_and_over():
     assert r["success"], f"{r['failure']} after {r['steps']} steps"
 
 
+def test_slides_go_straight_through_their_corners_and_are_then_used_up():
+    slides = Slides([np.array([3.0, 0.0]), np.array([-3.0, 0.0])], start=np.zeros(2))
+    points = []
+    while slides.advance(0.5):
+        points.append(slides.point().copy())
+    xs = np.array(points)[:, 0]
+    assert np.all(np.array(points)[:, 1] == 0.0) and np.isclose(xs.max(), 3.0) and len(points) == 17
+    assert np.all(np.diff(xs[:6]) > 0) and np.all(np.diff(xs[6:]) < 0)  # out along +x, then back through the start
+
+
 def test_plug_feels_around_a_catch_on_the_face_before_searching_on():
-    """Held off its path on the face (a rim or a plate seam), the plug pushes, then spirals locally at the spot."""
+    """Held off its path on the face (a rim or a plate seam), the plug pushes, then slides along the slots' long
+    axis (the fixture's y as it sees it) both ways from the spot, then spirals locally there."""
     env = make_env("plug", sensors=(), camera_hz=0)
     obs, info = env.reset(config=env.task.sample_config(np.random.default_rng(0)), seed=0)
     expert = make_expert(env, seed=0)
@@ -192,9 +204,12 @@ def test_plug_feels_around_a_catch_on_the_face_before_searching_on():
         if expert.phase == "insert":
             expert._insert_step(held)
     env.close()
-    assert expert.phase == "search"
-    assert expert.main is big and expert.path.radius == LOCAL_RADIUS
-    np.testing.assert_allclose(expert.path.centre, held[:2])
+    assert expert.phase == "search" and expert.main is big
+    along = np.array([-expert.axis[1], expert.axis[0]]) * GROOVE
+    np.testing.assert_allclose(expert.path.corners, [held[:2] + along, held[:2] - along])
+    local, = expert.feel
+    assert local.radius == LOCAL_RADIUS
+    np.testing.assert_allclose(local.centre, held[:2])
 
 
 def test_usb_expert_inserts_where_dragging_on_forced_the_rim():

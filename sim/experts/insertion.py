@@ -4,8 +4,8 @@ A careful teleoperator with a plug in hand: they see the socket only to a few mi
 exactly where the plug sits in the fingers, so they bring it over their best guess, lower it slowly until
 they feel it land on the socket face, then slide it around while pressing lightly (plug: straight slides
 back and forth across a disc, see Sweep; usb: a widening spiral); when it drops into the slots
-they push it home. A drop that does not go on (a blade caught on an edge)
-makes them lift a little and carry on searching.
+they push it home. A drop that does not go on (a blade caught on an edge) makes them feel around the spot
+(plug: first slide along the slots, where a caught blade end already is in x) or lift a little, and carry on.
 
 What it may know (sim/experts/common.py): the socket pose with a person's perception error, drawn once per
 episode; its own commanded hand pose; the pad's contact forces (with touch=True only). The spiral and the

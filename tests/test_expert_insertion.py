@@ -5,7 +5,7 @@ import pytest
 from sim.env import make_env
 from sim.expert import run_episode
 from sim.experts import make_expert
-from sim.experts.insertion import (CAUGHT_STEPS, GROOVE, LOCAL_RADIUS, SAME_SPOT, STALL_STEPS, Slides, Spiral, Sweep,
+from sim.experts.insertion import (CAUGHT_STEPS, LOCAL_RADIUS, SAME_SPOT, SEARCH, STALL_STEPS, Slides, Spiral, Sweep,
                                     spiral_point)
 from sim.tasks.geom import MM
 from sim.probe import balanced_accuracy, fit_logistic
@@ -205,7 +205,7 @@ def test_plug_feels_around_a_catch_on_the_face_before_searching_on():
             expert._insert_step(held)
     env.close()
     assert expert.phase == "search" and expert.main is big
-    along = np.array([-expert.axis[1], expert.axis[0]]) * GROOVE
+    along = np.array([-expert.axis[1], expert.axis[0]]) * SEARCH["plug"]["groove"]
     np.testing.assert_allclose(expert.path.corners, [held[:2] + along, held[:2] - along])
     local, = expert.feel
     assert local.radius == LOCAL_RADIUS

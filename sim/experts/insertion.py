@@ -39,10 +39,16 @@ TOUCH_LAG = 1.0 * MM  # or the hand held back this far behind a downward command
 # (seeds 0-49; 41/50 to 46/50 on seeds 1000-1049) and from 8/10 to 10/10 held-out.
 # path: how to cover the face around the first touch, "spiral" or "sweep" (see Sweep; usb keeps the spiral its
 # drag limit and riding height were tuned on).
+# groove: after a catch, first slide this far each way along the slots' long axis (the fixture's y as seen;
+# 0: not at all). A plug blade slid across its slot catches on the slot's far wall wherever its end overlaps
+# the slot in y, up to 7 mm from lined up (a person feels the pin drop into the groove): then x is about right
+# and y is off, which the small spiral (LOCAL_RADIUS) does not reach (a trial search in lanes along x, plug
+# seed 0: seven catches 2-4 mm off in y before a lane passed over the slots). With it, plug seeds 0-24 need a
+# median 63 steps (85 without), all inserted.
 SEARCH = {"plug": dict(force=8.0, speed=0.02, push=12.0, lift_on_catch=False, drag=np.inf, dip=0.15 * MM, ride=0,
-                       path="sweep"),
+                       path="sweep", groove=7 * MM),
           "usb": dict(force=3.0, speed=0.01, push=6.0, lift_on_catch=True, drag=3.5, dip=0.06 * MM, ride=5,
-                      path="spiral")}
+                      path="spiral", groove=0.0)}
 PITCH_PER_CLEARANCE = 1.4  # spiral pitch / clearance per side (1.8 let the noisy path miss holes)
 SEARCH_RADIUS = 10 * MM
 SWEEP_RADIUS = 8 * MM  # a sweep's disc: over two sigma of where the pins land (perception 2.5 mm, grip +-3 mm along x)
@@ -56,12 +62,6 @@ BACK_OFF = 0.3 * MM  # pushing in after a catch, first step back this far from t
 # after a push alone a plug lifted and skipped on, and on held-out configuration 2 the spiral reached only
 # 8.9 mm in 450 steps.
 LOCAL_RADIUS = 1.5 * MM
-# plug: before that, slide along the slots' long axis (the fixture's y as seen) this far each way from the catch.
-# A blade slid across its slot catches on the slot's far wall wherever its end overlaps the slot in y, up to
-# 7 mm from lined up (a person feels the pin drop into the groove): then x is about right and y is off, which
-# the small spiral does not reach (a trial search in lanes along x, plug seed 0: seven catches 2-4 mm off in y
-# before a lane passed over the slots). With it, seeds 0-24 need a median 63 steps (85 without), all inserted.
-GROOVE = 7 * MM
 DROP = 1.5 * MM  # the hand this far below the touch height: the pins are going in
 ON_FACE = 0.2 * MM  # a height this close to the first touch is the face slid on (not a lift, not a dip)
 STALL_STEPS = 5  # control steps pushing without going deeper: a false drop
@@ -117,6 +117,7 @@ class InsertionExpert(Expert):
         self.search_force, self.search_speed, self.push_force = style["force"], style["speed"], style["push"]
         self.lift_on_catch, self.sweep = style["lift_on_catch"], style["path"] == "sweep"
         self.drag_lead, self.dip, self.ride = style["drag"] / STIFFNESS_POS, style["dip"], style["ride"]
+        self.groove = style["groove"] * np.array([-self.axis[1], self.axis[0]])  # along the slots, as seen
         self.baseline = self._shear()
         self.phase = "approach"
         self.touch_z = None
@@ -250,12 +251,9 @@ class InsertionExpert(Expert):
         if self.stall > STALL_STEPS:
             self.caught, self.stalled_at = 0, tcp[:2].copy()
             if self.hooked and self.main is None:  # a catch: a hole may be a millimetre or two away
-                self.phase, self.main = "search", self.path
-                self.feel = [Spiral(tcp[:2].copy(), LOCAL_RADIUS, self.pitch)]
-                if self.sweep:
-                    along = np.array([-self.axis[1], self.axis[0]]) * GROOVE
-                    self.feel.insert(0, Slides([tcp[:2] + along, tcp[:2] - along], start=tcp[:2].copy()))
-                self.path = self.feel.pop(0)
+                self.phase, self.main, spot = "search", self.path, tcp[:2].copy()
+                slides = [Slides([spot + self.groove, spot - self.groove], start=spot)] if self.groove.any() else []
+                self.path, *self.feel = slides + [Spiral(spot, LOCAL_RADIUS, self.pitch)]
             else:
                 self._lift_and_skip(tcp)
         xy, self.nudge = tcp[:2] + self.nudge, self.nudge / 2
@@ -342,10 +340,11 @@ class Slides:
     def advance(self, distance: float) -> bool:
         while self.corners:
             to = self.corners[0] - self.pos
-            if np.linalg.norm(to) > distance:
-                self.pos = self.pos + to * distance / np.linalg.norm(to)
+            length = np.linalg.norm(to)
+            if length > distance:
+                self.pos = self.pos + to * distance / length
                 return True
-            distance -= np.linalg.norm(to)
+            distance -= length
             self.pos = self.corners.pop(0)
         return False
 

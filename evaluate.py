@@ -393,7 +393,7 @@ def bar_chart(cells: dict, path: Path) -> None:
 
 @app.command()
 def table(runs: list[Path] = typer.Argument(..., help="run folders (their eval/*.json) or result JSON files"),
-          plot: Path = typer.Option(Path("outputs/table1.png"), help="bar chart PNG")):
+          plot: Path | None = typer.Option(None, help="also draw the bar chart to this PNG")):
     results = load_results(runs)
     if not results:
         raise typer.BadParameter("no evaluation results found; run `evaluate.py run` first", param_hint="RUNS")
@@ -406,7 +406,7 @@ def table(runs: list[Path] = typer.Argument(..., help="run folders (their eval/*
     if runs_text:
         print("\nWhere each evaluation's rollouts went (lined up: in line with the holes or slot at the face at some step)\n"
               + runs_text)
-    if cells:
+    if cells and plot:
         bar_chart(cells, plot)
         print(f"\nbar chart: {plot}")
 

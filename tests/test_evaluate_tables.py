@@ -71,7 +71,8 @@ def test_table_runs_counts_lined_up_rollouts_against_insertions_per_evaluation()
     assert evaluate.table_runs([book]) == ""
 
 
-def test_table_command_reads_run_folders_and_writes_a_chart(tmp_path):
+def test_table_command_reads_run_folders_and_writes_a_chart_only_when_asked(tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
     for i, (mods, s) in enumerate([(["cam", "wrist"], 3), (["cam", "wrist", "skin"], 7)]):
         (tmp_path / f"r{i}" / "eval").mkdir(parents=True)
         (tmp_path / f"r{i}" / "eval" / "in-domain.json").write_text(json.dumps(result("usb", mods, s, 0)))
@@ -80,6 +81,10 @@ def test_table_command_reads_run_folders_and_writes_a_chart(tmp_path):
     assert out.exit_code == 0, out.output
     assert "| skin | cam,wrist | 7.0 +- 0.0 |" in out.output
     assert (tmp_path / "t.png").stat().st_size > 1000
+    before = sorted(tmp_path.rglob("*"))
+    out = CliRunner().invoke(evaluate.app, ["table", str(tmp_path / "r0")])
+    assert out.exit_code == 0 and "bar chart" not in out.output
+    assert sorted(tmp_path.rglob("*")) == before  # printing a table writes no file
 
 
 @pytest.mark.parametrize("args, message", [

@@ -417,6 +417,9 @@ class Runner:
         return {k: torch.stack([s[k] for s in steps], dim=1) for k in inputs}
 
     @torch.inference_mode()
+    def chunk(self, obs: dict) -> np.ndarray:
+        """This step's predicted action chunk (CHUNK, ACTION_DIM), before the ensemble blends it in."""
+        return self.policy.predict(self._with_history(self._inputs(obs)))[0].double().cpu().numpy()
+
     def act(self, obs: dict) -> np.ndarray:
-        chunk = self.policy.predict(self._with_history(self._inputs(obs)))[0].double().cpu().numpy()
-        return self.ensemble(chunk).astype(np.float32)
+        return self.ensemble(self.chunk(obs)).astype(np.float32)

@@ -1,0 +1,120 @@
+"""Does a trained policy make its demos' moves when shown their observations (open loop)?
+
+    python -m bench.replay --ckpt runs/plug_cam-wrist-skin_quick_s0 [--ckpt RUN ...] [--split train]
+
+A rollout that fails mixes two causes: the policy cannot fit what the expert did (where the expert's next
+move is not a function of what one step shows, an MSE policy learns the average move, which is no move),
+or it fits the demos and drifts off their states in closed loop. Replaying the demos tells them apart.
+Every step of the run's validation (or training) episodes goes through `visk.Runner` as in a rollout (skin
+baseline from the episode's first readings, the action chunk, the temporal ensemble), and the move it
+would execute is compared with the expert's, per phase of the episode:
+
+    approach  before the skin first feels a touch (a reading more than TOUCH_UT from its baseline)
+    face      from the touch while the hand stays within FACE_MM of the height it touched at: the search
+    home      after the last step at that height: the push home
+
+For each phase: the expert's and the policy's median lateral speed (mm per step; the policy's also from
+its newest chunk alone, without the ensemble), how well their lateral moves agree in direction (mean
+cosine over the steps where the expert moves) and the R^2 of the lateral move. Plug and usb only: the
+tasks with a face to search. The phases are read from the store's skin, which every AnySkin recording
+holds whatever the policy reads.
+"""
+import sys
+from pathlib import Path
+
+import numpy as np
+import torch
+import typer
+from tqdm import tqdm
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+import evaluate  # noqa: E402
+import schema  # noqa: E402
+import visk  # noqa: E402
+from data.store import EpisodeStore, StoreError  # noqa: E402
+
+TASKS = ("plug", "usb")
+TOUCH_UT = 40.0  # free approach 6-16 uT from baseline, pressed on the face 20-230 (usb demos, seed 0)
+FACE_MM = 1.0  # the hand's height wavers ~1 mm at the face (a catch, a push that stalls); home is deeper
+MOVING_MM = 0.3  # a lateral move per step below this has no direction worth comparing
+PHASES = ("approach", "face", "home")
+
+
+def phases(skin: np.ndarray, z: np.ndarray) -> np.ndarray:
+    """Per step 0 approach, 1 face, 2 home, from the store's skin windows (T, W, 15) uT and the TCP z (T,) m."""
+    change = np.abs(skin - visk.skin_baseline(skin.reshape(-1, schema.SKIN_DIM))).max(axis=(1, 2))
+    label = np.zeros(len(z), np.int64)
+    touched = np.flatnonzero(change > TOUCH_UT)
+    if not len(touched):
+        return label
+    start = touched[0]
+    at_face = np.flatnonzero(z[start:] >= z[start] - FACE_MM / 1000)
+    end = start + at_face[-1] + 1
+    label[start:end], label[end:] = 1, 2
+    return label
+
+
+def agreement(expert: np.ndarray, policy: np.ndarray) -> dict:
+    """Lateral moves (N, 2), m per step, of the expert and the policy -> speeds (mm per step), mean direction
+    cosine where the expert moves, and R^2 of the policy's move against the expert's."""
+    e, p = expert * 1000, policy * 1000
+    speed_e, speed_p = np.linalg.norm(e, axis=1), np.linalg.norm(p, axis=1)
+    moving = speed_e > MOVING_MM
+    cosine = (e * p).sum(1)[moving] / (speed_e[moving] * np.maximum(speed_p[moving], 1e-9))
+    spread = ((e - e.mean(0)) ** 2).sum()
+    return {"steps": len(e), "expert_mm": float(np.median(speed_e)), "policy_mm": float(np.median(speed_p)),
+            "cosine": float(cosine.mean()) if moving.any() else float("nan"),
+            "r2": float(1 - ((p - e) ** 2).sum() / spread) if spread > 0 else float("nan")}
+
+
+def replay(runner: visk.Runner, episode: dict) -> tuple[np.ndarray, np.ndarray]:
+    """One stored episode through the runner -> (executed moves, newest chunks' first moves), (T, ACTION_DIM)."""
+    runner.reset(episode[schema.SKIN][0] if schema.SKIN in episode else None)
+    executed, newest = [], []
+    for t in range(len(episode["action"])):
+        obs = {k: episode[k][t] if k == "proprio" else episode[k][t, -1] for k in runner.keys}
+        chunk = runner.chunk(obs)
+        newest.append(chunk[0])
+        executed.append(runner.ensemble(chunk))
+    return np.array(executed), np.array(newest)
+
+
+def main(ckpt: list[Path] = typer.Option(..., help="run folders or checkpoints of plug or usb policies"),
+         split: str = typer.Option("val", help="the run's validation episodes (val) or its training ones (train)")):
+    if split not in ("val", "train"):
+        raise typer.BadParameter(f"unknown split {split!r}; allowed: val, train", param_hint="--split")
+    print("| run | phase | steps | expert mm/step | policy mm/step | newest chunk mm/step | direction cosine | R^2 |\n"
+          "|---|---|---|---|---|---|---|---|")
+    for path in ckpt:
+        info = evaluate.checkpoint_info(path)
+        if info["task"] not in TASKS:
+            raise typer.BadParameter(f"{path}: task {info['task']!r} has no face to search; allowed: "
+                                     f"{', '.join(TASKS)}", param_hint="--ckpt")
+        run = torch.load(info["path"], map_location="cpu", weights_only=True)["run"]
+        runner = visk.Runner(info["path"])
+        rows = {name: ([], [], []) for name in PHASES}  # expert, executed, newest moves
+        for data, ids in zip(run["data"], run[f"{split}_episodes"]):
+            try:
+                store = EpisodeStore.open(data, mode="r")
+            except StoreError as e:
+                raise typer.BadParameter(str(e), param_hint="--ckpt") from None
+            if schema.SKIN not in store.keys:
+                raise typer.BadParameter(f"{data} holds no skin readings to find the phases by", param_hint="--ckpt")
+            for i in tqdm(ids, desc=f"replay {Path(info['run_dir']).name}", leave=False):
+                episode = store.episode(int(i), keys=sorted({"action", "proprio", schema.SKIN, *runner.keys}))
+                executed, newest = replay(runner, episode)
+                label = phases(episode[schema.SKIN], episode["proprio"][:, 2])
+                for k, name in enumerate(PHASES):
+                    for moves, source in zip(rows[name], (episode["action"], executed, newest)):
+                        moves.append(source[label == k, :2])
+        for name, (expert, executed, newest) in rows.items():
+            expert, executed, newest = (np.concatenate(m) for m in (expert, executed, newest))
+            if not len(expert):
+                continue
+            a, fresh = agreement(expert, executed), agreement(expert, newest)
+            print(f"| {Path(info['run_dir']).name} | {name} | {a['steps']} | {a['expert_mm']:.2f} | "
+                  f"{a['policy_mm']:.2f} | {fresh['policy_mm']:.2f} | {a['cosine']:.2f} | {a['r2']:.2f} |")
+
+
+if __name__ == "__main__":
+    typer.run(main)

@@ -10,11 +10,12 @@
 A run's results land in RUN/eval/<name>.json: one row per episode (config id, success, failure,
 steps, wall time, closest_mm: how near the held object came to lining up with its hole or slot
 while at the fixture's face, negative = inside; lined_up: whether it came within the success check's
-tolerance of it at some step, pushed home or not; plug and usb also face_offset_mm and face_path_mm: the
-median distance of the pins from their holes' centres while at the face, and how far they slid there,
-i.e. where the policy searched and how much; book instead: tilt_deg and out_mm, the target book's
-largest tilt and how far its back came out of the rack) and the aggregate (successes out of the
-episodes run, seeds, skin instance).
+tolerance of it at some step, pushed home or not; plug and usb also face_offset_mm, face_path_mm and
+face_command_mm: the median distance of the pins from their holes' centres while at the face, how far
+they slid there, and the median sideways move the policy commanded a step there (a search that commands
+less than friction lets through stalls), i.e. where the policy searched and how much; book instead:
+tilt_deg and out_mm, the target book's largest tilt and how far its back came out of the rack) and the
+aggregate (successes out of the episodes run, seeds, skin instance).
 """
 from __future__ import annotations
 
@@ -86,7 +87,7 @@ def rollout(job: dict) -> dict:
     tic, steps, failure, success = time.time(), 0, None, False
     closest = np.inf  # m: the held object's smallest excess over its hole or slot edge at the face (plug, usb, card)
     deepest = -np.inf  # m: and how deep it got while lined up (a rollout can line up and never be pushed home)
-    at_face = []  # plug, usb: the pins' offset from their holes (fixture plane) at each step at the face
+    at_face, commanded = [], []  # plug, usb: the pins' offset from their holes (fixture plane), sideways command
     furthest = {}  # book: the largest tilt and pull-out of the target book (the scene's progress())
     frames = [] if job["video"] else None
     try:
@@ -111,6 +112,7 @@ def rollout(job: dict) -> dict:
                     closest = min(closest, m["outside"])
                     if "offset" in m:
                         at_face.append(m["offset"])
+                        commanded.append(action[:2])
                 if m["outside"] <= env.task.scene.tol:  # in line with the holes, not down beside the fixture
                     deepest = max(deepest, m["depth"])
             if hasattr(env.task.scene, "progress"):
@@ -125,7 +127,7 @@ def rollout(job: dict) -> dict:
               "closest_mm": round(closest * 1000, 2) if np.isfinite(closest) else None,
               **({"lined_up": bool(closest <= env.task.scene.tol)} if hasattr(env.task.scene, "measure") else {}),
               "deepest_mm": round(deepest * 1000, 2) if np.isfinite(deepest) else None,
-              **face_search(at_face),
+              **face_search(at_face, commanded),
               **{k: round(float(v), 1) for k, v in furthest.items()}}
     if frames:
         from data.video import write_episode_video
@@ -136,17 +138,19 @@ def rollout(job: dict) -> dict:
     return result
 
 
-def face_search(offsets: list) -> dict:
-    """Offsets (m, fixture plane), one per control step at the face -> where the policy searched (median distance
-    from lined up, and the median signed x and y: a plug searching on the next socket reads y ~ -40 mm), how
-    far it slid there (mm) and for how many steps; {} for a task without pins."""
+def face_search(offsets: list, commands: list) -> dict:
+    """Offsets (m, fixture plane) and the commanded sideways moves (m, world xy), one per control step at the
+    face -> where the policy searched (median distance from lined up, and the median signed x and y: a plug
+    searching on the next socket reads y ~ -40 mm), how far it slid there (mm), for how many steps, and the
+    median sideways move it commanded a step (mm); {} for a task without pins."""
     if not offsets:
         return {}
     o = np.array(offsets)
     return {"face_offset_mm": round(float(np.median(np.linalg.norm(o, axis=1))) * 1000, 2),
             "face_offset_xy_mm": [round(float(v) * 1000, 2) for v in np.median(o, axis=0)],
             "face_path_mm": round(float(np.linalg.norm(np.diff(o, axis=0), axis=1).sum()) * 1000, 1),
-            "face_steps": len(o)}
+            "face_steps": len(o),
+            "face_command_mm": round(float(np.median(np.linalg.norm(commands, axis=1))) * 1000, 3)}
 
 
 def configs_for(task_name: str, which: str, n: int, config_seed: int) -> list[tuple[int, dict]]:
@@ -254,7 +258,8 @@ def run(
     face = [r for r in results if "face_offset_mm" in r]
     searched = (f"; at the face, median over episodes: {np.median([r['face_offset_mm'] for r in face]):.2f} mm "
                 f"from lined up, slid {np.median([r['face_path_mm'] for r in face]):.0f} mm in "
-                f"{np.median([r['face_steps'] for r in face]):.0f} steps") if face else ""
+                f"{np.median([r['face_steps'] for r in face]):.0f} steps, commanding "
+                f"{np.median([r['face_command_mm'] for r in face]):.3f} mm a step sideways") if face else ""
     lined_up = f", lined up in {sum(r['lined_up'] for r in results)}" if all("lined_up" in r for r in results) else ""
     print(f"{task} {','.join(info['modalities'])}: {summary['successes']}/{len(results)}{lined_up}{searched} "
           f"-> {out_dir / f'{name}.json'}")
@@ -349,12 +354,13 @@ def table_runs(results: list[dict]) -> str:
     The paper's mechanism, touch turning an arrival into an insertion, shows as the successes per lined-up
     rollout; where a row arrives is the median closest_mm.
     """
-    def median(rows, key):
+    def median(rows, key, digits=2):
         values = [x[key] for x in rows if x.get(key) is not None]
-        return f"{np.median(values):.2f}" if values else "-"
+        return f"{np.median(values):.{digits}f}" if values else "-"
 
     lines = ["| task | modalities | preset | seed | run as | successes | lined up | median closest_mm | "
-             "median face_offset_mm | median face_path_mm |", "|---|---|---|---|---|---|---|---|---|---|"]
+             "median face_offset_mm | median face_path_mm | median face_command_mm |",
+             "|---|---|---|---|---|---|---|---|---|---|---|"]
     key = lambda r: (schema.TASKS.index(r["task"]), r["modalities"], r.get("preset") or "", r["train_seed"],
                      how_run(r))
     for r in sorted((r for r in results if any(x.get("closest_mm") is not None for x in r["results"])), key=key):
@@ -362,7 +368,8 @@ def table_runs(results: list[dict]) -> str:
         lined_up = f"{sum(x['lined_up'] for x in rows)}/{len(rows)}" if all("lined_up" in x for x in rows) else "-"
         lines.append(f"| {r['task']} | {','.join(r['modalities'])} | {r.get('preset')} | {r['train_seed']} | "
                      f"{how_run(r) or '-'} | {r['successes']}/{r['episodes']} | {lined_up} | "
-                     f"{median(rows, 'closest_mm')} | {median(rows, 'face_offset_mm')} | {median(rows, 'face_path_mm')} |")
+                     f"{median(rows, 'closest_mm')} | {median(rows, 'face_offset_mm')} | {median(rows, 'face_path_mm')} | "
+                     f"{median(rows, 'face_command_mm', 3)} |")
     return "\n".join(lines) if len(lines) > 2 else ""
 
 

@@ -111,7 +111,8 @@ def test_face_search_says_where_and_how_far_the_pins_slid():
     from evaluate import face_search
 
     mm = 1e-3
-    got = face_search([np.array([-3, 4]) * mm, np.array([-3, 4]) * mm, np.array([0, 0]) * mm])
+    got = face_search([np.array([-3, 4]) * mm, np.array([-3, 4]) * mm, np.array([0, 0]) * mm],
+                      [np.array([0.0, 0.0]), np.array([0.3, 0.4]) * mm, np.array([-2, 0]) * mm])
     assert got == {"face_offset_mm": 5.0, "face_offset_xy_mm": [-3.0, 4.0], "face_path_mm": 5.0,
-                   "face_steps": 3}
-    assert face_search([]) == {}
+                   "face_steps": 3, "face_command_mm": 0.5}
+    assert face_search([], []) == {}

@@ -50,24 +50,26 @@ def test_table_two_pairs_visk_with_vision_only():
     assert evaluate.table_two(rs).splitlines()[2] == "| plug | color | 1.0 +- 0.0 | 7.0 +- 1.4 |"
 
 
-def rollout_row(success, lined_up, closest, offset=None, path=None):
+def rollout_row(success, lined_up, closest, offset=None, path=None, command=None):
     row = {"success": success, "lined_up": lined_up, "closest_mm": closest}
-    return row if offset is None else {**row, "face_offset_mm": offset, "face_path_mm": path}
+    row = row if offset is None else {**row, "face_offset_mm": offset, "face_path_mm": path}
+    return row if command is None else {**row, "face_command_mm": command}
 
 
 def test_table_runs_counts_lined_up_rollouts_against_insertions_per_evaluation():
     visk = dict(result("plug", ["cam", "wrist", "skin"], 1, 0, episodes=3),
-                results=[rollout_row(True, True, -0.2, 1.0, 10.0), rollout_row(False, True, 0.05, 2.0, 30.0),
-                         rollout_row(False, False, 4.0, 5.0, 20.0)])
+                results=[rollout_row(True, True, -0.2, 1.0, 10.0, 0.5),
+                         rollout_row(False, True, 0.05, 2.0, 30.0, 0.02),
+                         rollout_row(False, False, 4.0, 5.0, 20.0, 0.031)])
     ablated = dict(visk, ablate_skin=True, successes=0, results=[rollout_row(False, False, 3.0, 4.0, 8.0)] * 3,
                    episodes=3)
     old = dict(result("plug", ["cam", "wrist"], 0, 0, episodes=1), results=[{"success": False, "closest_mm": 7.5}])
     book = dict(result("book", ["cam", "wrist"], 0, 0, episodes=1), results=[{"success": False, "tilt_deg": 3.0}])
     lines = evaluate.table_runs([visk, ablated, old, book]).splitlines()
     assert len(lines) == 5  # header, rule, three plug evaluations; book has no holes to line up with
-    assert lines[2] == "| plug | cam,wrist | quick | 0 | - | 0/1 | - | 7.50 | - | - |"  # from before lined_up
-    assert lines[3] == "| plug | cam,wrist,skin | quick | 0 | - | 1/3 | 2/3 | 0.05 | 2.00 | 20.00 |"
-    assert lines[4] == "| plug | cam,wrist,skin | quick | 0 | skin frozen at test | 0/3 | 0/3 | 3.00 | 4.00 | 8.00 |"
+    assert lines[2] == "| plug | cam,wrist | quick | 0 | - | 0/1 | - | 7.50 | - | - | - |"  # from before lined_up
+    assert lines[3] == "| plug | cam,wrist,skin | quick | 0 | - | 1/3 | 2/3 | 0.05 | 2.00 | 20.00 | 0.031 |"
+    assert lines[4] == "| plug | cam,wrist,skin | quick | 0 | skin frozen at test | 0/3 | 0/3 | 3.00 | 4.00 | 8.00 | - |"
     assert evaluate.table_runs([book]) == ""
 
 

@@ -112,8 +112,9 @@ def main(ckpt: list[Path] = typer.Option(..., help="run folders or checkpoints o
             if not len(expert):
                 continue
             a, fresh = agreement(expert, executed), agreement(expert, newest)
-            print(f"| {Path(info['run_dir']).name} | {name} | {a['steps']} | {a['expert_mm']:.2f} | "
-                  f"{a['policy_mm']:.2f} | {fresh['policy_mm']:.2f} | {a['cosine']:.2f} | {a['r2']:.2f} |")
+            cells = [a["expert_mm"], a["policy_mm"], fresh["policy_mm"], a["cosine"], a["r2"]]
+            print(f"| {Path(info['run_dir']).name} | {name} | {a['steps']} | "
+                  + " | ".join("-" if np.isnan(v) else f"{v:.2f}" for v in cells) + " |")
 
 
 if __name__ == "__main__":

@@ -15,7 +15,9 @@ would execute is compared with the expert's, per phase of the episode:
 
 For each phase: the expert's and the policy's median lateral speed (mm per step; the policy's also from
 its newest chunk alone, without the ensemble), how well their lateral moves agree in direction (mean
-cosine over the steps where the expert moves) and the R^2 of the lateral move. Plug and usb only: the
+cosine over the steps where the expert moves), the R^2 of the lateral move, and both median vertical
+moves (mm per step: pressing on the face holds still, pushing home goes down; the arm's target
+integrates a policy's dz, so a small steady dz at the face presses to the arm's force cap). Plug and usb only: the
 tasks with a face to search. The phases are read from the store's skin, which every AnySkin recording
 holds whatever the policy reads.
 """
@@ -83,8 +85,8 @@ def main(ckpt: list[Path] = typer.Option(..., help="run folders or checkpoints o
          split: str = typer.Option("val", help="the run's validation episodes (val) or its training ones (train)")):
     if split not in ("val", "train"):
         raise typer.BadParameter(f"unknown split {split!r}; allowed: val, train", param_hint="--split")
-    print("| run | phase | steps | expert mm/step | policy mm/step | newest chunk mm/step | direction cosine | R^2 |\n"
-          "|---|---|---|---|---|---|---|---|")
+    print("| run | phase | steps | expert mm/step | policy mm/step | newest chunk mm/step | direction cosine | R^2 "
+          "| expert dz mm/step | policy dz mm/step |\n|---|---|---|---|---|---|---|---|---|---|")
     for path in ckpt:
         info = evaluate.checkpoint_info(path)
         if info["task"] not in TASKS:
@@ -92,7 +94,7 @@ def main(ckpt: list[Path] = typer.Option(..., help="run folders or checkpoints o
                                      f"{', '.join(TASKS)}", param_hint="--ckpt")
         run = torch.load(info["path"], map_location="cpu", weights_only=True)["run"]
         runner = visk.Runner(info["path"])
-        rows = {name: ([], [], []) for name in PHASES}  # expert, executed, newest moves
+        rows = {name: ([], [], []) for name in PHASES}  # expert, executed, newest moves (dx, dy, dz)
         for data, ids in zip(run["data"], run[f"{split}_episodes"]):
             try:
                 store = EpisodeStore.open(data, mode="r")
@@ -106,13 +108,14 @@ def main(ckpt: list[Path] = typer.Option(..., help="run folders or checkpoints o
                 label = phases(episode[schema.SKIN], episode["proprio"][:, 2])
                 for k, name in enumerate(PHASES):
                     for moves, source in zip(rows[name], (episode["action"], executed, newest)):
-                        moves.append(source[label == k, :2])
+                        moves.append(source[label == k, :3])
         for name, (expert, executed, newest) in rows.items():
             expert, executed, newest = (np.concatenate(m) for m in (expert, executed, newest))
             if not len(expert):
                 continue
-            a, fresh = agreement(expert, executed), agreement(expert, newest)
-            cells = [a["expert_mm"], a["policy_mm"], fresh["policy_mm"], a["cosine"], a["r2"]]
+            a, fresh = agreement(expert[:, :2], executed[:, :2]), agreement(expert[:, :2], newest[:, :2])
+            cells = [a["expert_mm"], a["policy_mm"], fresh["policy_mm"], a["cosine"], a["r2"],
+                     1000 * np.median(expert[:, 2]), 1000 * np.median(executed[:, 2])]
             print(f"| {Path(info['run_dir']).name} | {name} | {a['steps']} | "
                   + " | ".join("-" if np.isnan(v) else f"{v:.2f}" for v in cells) + " |")
 

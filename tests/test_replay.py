@@ -59,6 +59,7 @@ def test_a_tiny_run_replays_its_validation_episodes_as_a_rollout_would(tmp_path)
     assert out.exit_code == 0, out.output
     rows = [line[line.index("| tiny |"):].split(" | ") for line in out.output.splitlines() if "| tiny |" in line]
     assert {"approach", "face"} <= {r[1] for r in rows}  # the synthetic skin is pressed from step 5 on
+    assert all(len(r) == 10 for r in rows)  # run, phase, steps, 5 lateral measures, 2 vertical
     assert sum(int(r[2]) for r in rows) == sum(len(EpisodeStore.open(store).episode(int(i))["action"])
                                                for i in EpisodeStore.open(store).split(0.1, 0)[0])
 

@@ -17,9 +17,9 @@ For each phase: the expert's and the policy's median lateral speed (mm per step;
 its newest chunk alone, without the ensemble), how well their lateral moves agree in direction (mean
 cosine over the steps where the expert moves), the R^2 of the lateral move, and both median vertical
 moves (mm per step: pressing on the face holds still, pushing home goes down; the arm's target
-integrates a policy's dz, so a small steady dz at the face presses to the arm's force cap). Plug and usb only: the
-tasks with a face to search. The phases are read from the store's skin, which every AnySkin recording
-holds whatever the policy reads.
+integrates a policy's dz, so a small steady dz at the face presses to the arm's force cap). Plug and
+usb only: the tasks with a face to search. The phases are read from the store's skin, which every
+AnySkin recording holds whatever the policy reads.
 """
 import sys
 from pathlib import Path
@@ -35,7 +35,7 @@ import schema  # noqa: E402
 import visk  # noqa: E402
 from data.store import EpisodeStore, StoreError  # noqa: E402
 
-TASKS = ("plug", "usb")
+FACE_TASKS = ("plug", "usb")
 TOUCH_UT = 40.0  # free approach 6-16 uT from baseline, pressed on the face 20-230 (usb demos, seed 0)
 FACE_MM = 1.0  # the hand's height wavers ~1 mm at the face (a catch, a push that stalls); home is deeper
 MOVING_MM = 0.3  # a lateral move per step below this has no direction worth comparing
@@ -74,8 +74,7 @@ def replay(runner: visk.Runner, episode: dict) -> tuple[np.ndarray, np.ndarray]:
     runner.reset(episode[schema.SKIN][0] if schema.SKIN in episode else None)
     executed, newest = [], []
     for t in range(len(episode["action"])):
-        obs = {k: episode[k][t] if k == "proprio" else episode[k][t, -1] for k in runner.keys}
-        chunk = runner.chunk(obs)
+        chunk = runner.chunk(evaluate.latest({k: episode[k][t] for k in runner.keys}))
         newest.append(chunk[0])
         executed.append(runner.ensemble(chunk))
     return np.array(executed), np.array(newest)
@@ -89,9 +88,9 @@ def main(ckpt: list[Path] = typer.Option(..., help="run folders or checkpoints o
           "| expert dz mm/step | policy dz mm/step |\n|---|---|---|---|---|---|---|---|---|---|")
     for path in ckpt:
         info = evaluate.checkpoint_info(path)
-        if info["task"] not in TASKS:
+        if info["task"] not in FACE_TASKS:
             raise typer.BadParameter(f"{path}: task {info['task']!r} has no face to search; allowed: "
-                                     f"{', '.join(TASKS)}", param_hint="--ckpt")
+                                     f"{', '.join(FACE_TASKS)}", param_hint="--ckpt")
         run = torch.load(info["path"], map_location="cpu", weights_only=True)["run"]
         runner = visk.Runner(info["path"])
         rows = {name: ([], [], []) for name in PHASES}  # expert, executed, newest moves (dx, dy, dz)

@@ -42,7 +42,6 @@ class Preset:
     eval_every: int
     shift: int = 4  # random-shift augmentation: crop of the image padded by this many pixels
     history: int = 1  # control steps of observations the policy sees (the current one and history - 1 before)
-    modes: int = 1  # action chunks the head proposes; 1: the paper's deterministic head (MSE), more: a mixture
     lr: float = 1e-4
     weight_decay: float = 1e-4
 
@@ -65,10 +64,6 @@ PRESETS = {
 # the path the hand is, which one observation does not show; three steps show the motion. At the quick
 # budget it did not help (plug, seed 0: 1 vs 1 of 10, RESULTS.md) and trains ~2.5x slower.
 PRESETS["quick-h3"] = dataclasses.replace(PRESETS["quick"], history=3)
-# With a mixture head: where the demos go several ways from one observation (a search that may slide
-# either way along the face), the MSE head learns their average, a small move that stalls in closed
-# loop; a mixture of chunks keeps each way whole and the policy follows the likeliest.
-PRESETS["quick-mix"] = dataclasses.replace(PRESETS["quick"], modes=5)
 
 
 def describe_presets() -> str:
@@ -77,7 +72,7 @@ def describe_presets() -> str:
         lines.append(f"{name}: encoder {p.channels} x{p.blocks} blocks, {p.keypoints} keypoints, token {p.token}; "
                      f"trunk {p.layers} layers x {p.heads} heads, width {p.width}; batch {p.batch_size}, "
                      f"{p.steps} steps, AdamW lr {p.lr:g} wd {p.weight_decay:g}, shift {p.shift} px, "
-                     f"history {p.history}, {p.modes} mode{'s' if p.modes > 1 else ''}")
+                     f"history {p.history}")
     return "\n".join(lines)
 
 
@@ -245,9 +240,6 @@ def complete_config(config: dict) -> dict:
     return {**defaults, **config}
 
 
-MIXTURE_STD = 0.1  # in normalised action units: the fixed std of the paper's Gaussian likelihood
-
-
 class Policy(nn.Module):
     """obs dict (schema keys) -> (B, CHUNK, ACTION_DIM) actions.
 
@@ -265,7 +257,7 @@ class Policy(nn.Module):
         self.cameras = [k for k in keys if k in schema.CAMERAS]
         self.digits = [k for k in keys if k in schema.DIGITS]
         self.use_skin, self.use_proprio = schema.SKIN in keys, "proprio" in keys
-        self.chunk, self.history, self.modes = config["chunk"], p.history, p.modes
+        self.chunk, self.history = config["chunk"], p.history
         # Each part draws its initial weights from a stream of its own, so two rows built under one
         # seed (vision-only and ViSk, say) start their common parts from the same weights: a matched pair.
         base = int(torch.randint(0, 2**62, ()))
@@ -283,11 +275,10 @@ class Policy(nn.Module):
         self.action_token = own("action_token", lambda: nn.Parameter(torch.randn(1, 1, p.token) * 0.02))
         self.tokens_per_step = len(self.cameras) + self.use_skin + len(self.digits) + self.use_proprio
         self.trunk = own("trunk", lambda: Trunk(p, self.history * self.tokens_per_step + 1))
-        # modes chunks (Tanh-bounded in forward) and, for a mixture, one logit per mode
-        outputs = self.modes * schema.ACTION_DIM * self.chunk + (self.modes if self.modes > 1 else 0)
         self.head = own("head", lambda: nn.Sequential(nn.Linear(p.width, p.head_hidden), nn.ReLU(),
                                                       nn.Linear(p.head_hidden, p.head_hidden), nn.ReLU(),
-                                                      nn.Linear(p.head_hidden, outputs)))
+                                                      nn.Linear(p.head_hidden, schema.ACTION_DIM * self.chunk),
+                                                      nn.Tanh()))
         self.register_buffer("action_centre", torch.zeros(schema.ACTION_DIM))
         self.register_buffer("action_half_range", torch.ones(schema.ACTION_DIM))
         self.register_buffer("proprio_mean", torch.zeros(schema.PROPRIO_DIM))
@@ -302,8 +293,8 @@ class Policy(nn.Module):
     def normalise_actions(self, actions):  # data range -> [-1, 1], the Tanh head's range
         return (actions - self.action_centre) / self.action_half_range
 
-    def forward(self, obs: dict) -> tuple[torch.Tensor, torch.Tensor]:
-        """Normalised action chunks (B, modes, CHUNK, ACTION_DIM) in [-1, 1] and mode logits (B, modes)."""
+    def forward(self, obs: dict) -> torch.Tensor:
+        """Normalised action chunk (B, CHUNK, ACTION_DIM) in [-1, 1]."""
         b = obs[self.cameras[0]].shape[0]
         if self.history > 1:  # every step of every sample through the encoders at once
             obs = {k: v.flatten(0, 1) for k, v in obs.items() if k in self.config["keys"]}
@@ -319,34 +310,20 @@ class Policy(nn.Module):
             tokens.append(self.proprio_encoder((obs["proprio"] - self.proprio_mean) / self.proprio_std)[:, None])
         steps = torch.cat(tokens, dim=1).view(b, self.history * self.tokens_per_step, -1)  # oldest step first
         features = self.trunk(torch.cat([steps, self.action_token.expand(b, -1, -1)], dim=1))[:, -1]
-        out = self.head(features)
-        chunks = torch.tanh(out[:, :self.modes * self.chunk * schema.ACTION_DIM])
-        logits = out[:, self.modes * self.chunk * schema.ACTION_DIM:] if self.modes > 1 else out.new_zeros(b, 1)
-        return chunks.view(b, self.modes, self.chunk, schema.ACTION_DIM), logits
+        return self.head(features).view(b, self.chunk, schema.ACTION_DIM)
 
-    def loss(self, predicted: tuple, actions: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
-        """Per action dimension over the chunk slots that lie inside the episode: the MSE in normalised
-        action space (one mode), or the mixture's negative log-likelihood with the paper's fixed std,
-        scaled by 2 std^2 so that one mode would give that same MSE.
+    def loss(self, predicted: torch.Tensor, actions: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
+        """MSE in normalised action space over the chunk slots that lie inside the episode.
 
         Takes the forward output rather than obs, so a DDP wrapper can run the forward pass.
         """
-        chunks, logits = predicted
-        target = self.normalise_actions(actions)[:, None]
-        if self.modes == 1:
-            err = (chunks[:, 0] - target[:, 0]).pow(2).mean(-1)
-            return (err * mask).sum() / mask.sum().clamp(min=1)
-        err = (chunks - target).pow(2).sum(-1)  # (B, modes, CHUNK)
-        log_lik = logits.log_softmax(-1) - (err * mask[:, None]).sum(-1) / (2 * MIXTURE_STD**2)
-        nll = -2 * MIXTURE_STD**2 * log_lik.logsumexp(-1)
-        return nll.sum() / (mask.sum().clamp(min=1) * schema.ACTION_DIM)
+        err = (predicted - self.normalise_actions(actions)).pow(2).mean(-1)
+        return (err * mask).sum() / mask.sum().clamp(min=1)
 
     @torch.no_grad()
     def predict(self, obs: dict) -> torch.Tensor:
-        """The likeliest mode's action chunk in the data's units (B, CHUNK, ACTION_DIM)."""
-        chunks, logits = self(obs)
-        chunk = chunks[torch.arange(len(chunks)), logits.argmax(-1)]
-        return chunk * self.action_half_range + self.action_centre
+        """Action chunk in the data's units (B, CHUNK, ACTION_DIM)."""
+        return self(obs) * self.action_half_range + self.action_centre
 
 
 def load_policy(path, device="cpu") -> Policy:

@@ -35,9 +35,9 @@ def test_every_modality_combination_gives_a_chunk(modalities):
     policy = visk.Policy(visk.make_config("quick", modalities))
     n_tokens = len(schema.modality_keys(modalities)) + 1
     assert policy.trunk.pos.shape[1] == n_tokens
-    chunks, logits = policy(fake_obs(policy, 2))
-    assert chunks.shape == (2, 1, schema.CHUNK, schema.ACTION_DIM) and logits.shape == (2, 1)
-    assert torch.isfinite(chunks).all() and chunks.abs().max() <= 1
+    out = policy(fake_obs(policy, 2))
+    assert out.shape == (2, schema.CHUNK, schema.ACTION_DIM)
+    assert torch.isfinite(out).all() and out.abs().max() <= 1
 
 
 def test_history_policy_reads_every_step_of_its_history():
@@ -47,11 +47,11 @@ def test_history_policy_reads_every_step_of_its_history():
     assert policy.trunk.pos.shape[1] == 3 * 5 + 1
     steps = [fake_obs(policy, 2, seed=s) for s in range(3)]
     obs = {k: torch.stack([s[k] for s in steps], dim=1) for k in steps[0]}
-    out = policy.predict(obs)
+    out = policy(obs)
     assert out.shape == (2, schema.CHUNK, schema.ACTION_DIM)
     older = {k: v.clone() for k, v in obs.items()}
     older[schema.SKIN][:, 0] += 300  # only the oldest step's skin
-    assert not torch.allclose(policy.predict(older), out)
+    assert not torch.allclose(policy(older), out)
     # a checkpoint config from before the history field still builds the one-step policy
     old = {k: v for k, v in visk.make_config("quick", "cam").items() if k != "history"}
     assert visk.Policy(old).history == 1
@@ -139,49 +139,6 @@ def test_loss_ignores_padded_slots():
     predicted = policy(obs)
     assert policy.loss(predicted, actions, mask).item() == pytest.approx(policy.loss(predicted, junk, mask).item())
     assert policy.loss(predicted, junk, mask).item() <= 1  # Tanh outputs vs zero targets
-
-
-def test_mixture_head_proposes_modes_and_follows_the_likeliest():
-    torch.manual_seed(0)
-    policy = visk.Policy(visk.make_config("quick-mix", "cam,skin")).eval()
-    obs = fake_obs(policy, 3)
-    chunks, logits = policy(obs)
-    modes = visk.PRESETS["quick-mix"].modes
-    assert chunks.shape == (3, modes, schema.CHUNK, schema.ACTION_DIM) and logits.shape == (3, modes)
-    torch.testing.assert_close(policy.predict(obs), chunks[torch.arange(3), logits.argmax(-1)])
-    # its loss, too, ignores what lies past an episode's end
-    actions, mask = torch.zeros(3, schema.CHUNK, schema.ACTION_DIM), torch.ones(3, schema.CHUNK)
-    mask[:, 4:] = 0
-    junk = actions.clone()
-    junk[:, 4:] = 1e6
-    assert policy.loss((chunks, logits), actions, mask).item() == pytest.approx(
-        policy.loss((chunks, logits), junk, mask).item())
-    # a checkpoint config from before the field builds the one-mode head
-    old = {k: v for k, v in visk.make_config("quick", "cam").items() if k != "modes"}
-    assert visk.Policy(old).modes == 1
-
-
-@pytest.mark.parametrize("preset", ["quick", "quick-mix"])
-def test_two_ways_from_one_observation_average_under_mse_and_stay_whole_in_a_mixture(preset):
-    """Half the demos move +0.5 from one observation and half -0.5 (a search that may go either way):
-    the MSE head learns their average, a stall (0.01 here); the mixture keeps one way whole (0.50)."""
-    torch.manual_seed(0)
-    policy = visk.Policy(visk.make_config(preset, "cam"))
-    one = fake_obs(policy, 1)
-    obs = {k: v.expand(8, *v.shape[1:]) for k, v in one.items()}
-    actions = torch.zeros(8, schema.CHUNK, schema.ACTION_DIM)
-    actions[:4, :, 0], actions[4:, :, 0] = 0.5, -0.5
-    opt = torch.optim.AdamW(policy.parameters(), lr=3e-3)
-    for _ in range(150):
-        loss = policy.loss(policy(obs), actions, torch.ones(8, schema.CHUNK))
-        opt.zero_grad()
-        loss.backward()
-        opt.step()
-    move = policy.eval().predict(one)[0, :, 0].abs().mean().item()
-    if preset == "quick":
-        assert move < 0.1
-    else:
-        assert move == pytest.approx(0.5, abs=0.1)
 
 
 # --- ensembling: hand-computed cases --------------------------------------------------------

@@ -61,8 +61,9 @@ PRESETS = {
                     batch_size=16, steps=2000, checkpoint_every=500, eval_every=250, shift=0),
 }
 # With an observation history: a search that follows a path (a spiral, a sweep) depends on where along
-# the path the hand is, which one observation does not show; three steps show the motion. At the quick
-# budget it did not help (plug, seed 0: 1 vs 1 of 10, RESULTS.md) and trains ~2.5x slower.
+# the path the hand is, which one observation does not show; three steps show the motion. With the
+# spiral expert it did not help (plug, seed 0: 1 vs 1 of 10); with the straight slides the skin row led
+# over three seeds (4.0 vs 3.0 of 10, RESULTS.md). It trains ~2.5x slower.
 PRESETS["quick-h3"] = dataclasses.replace(PRESETS["quick"], history=3)
 
 

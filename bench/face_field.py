@@ -26,8 +26,8 @@ import typer
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 import schema  # noqa: E402
-from bench.replay import phases  # noqa: E402
-from data.store import EpisodeStore, StoreError  # noqa: E402
+from bench.replay import open_skin_store, phases  # noqa: E402
+from data.store import EpisodeStore  # noqa: E402
 
 BANDS_MM = (0, 1, 2, 4, 8, np.inf)
 
@@ -73,13 +73,7 @@ def main(data: Path = typer.Option(..., help="an AnySkin episode store of plug o
          neighbours: int = typer.Option(20, help="face steps of the other demos averaged per prediction")):
     if neighbours < 1:
         raise typer.BadParameter("must be at least 1", param_hint="--neighbours")
-    try:
-        store = EpisodeStore.open(data, mode="r")
-    except StoreError as e:
-        raise typer.BadParameter(str(e), param_hint="--data") from None
-    if schema.SKIN not in store.keys:
-        raise typer.BadParameter(f"{data} holds no skin readings to find the face by", param_hint="--data")
-    steps = face_steps(store)
+    steps = face_steps(open_skin_store(data, "--data"))
     move, offset, episode = steps["move"], steps["offset"], steps["episode"]
     if len(np.unique(episode)) < 2:
         raise typer.BadParameter(f"{data}: face steps in {len(np.unique(episode))} demo(s); "

@@ -80,6 +80,17 @@ def replay(runner: visk.Runner, episode: dict) -> tuple[np.ndarray, np.ndarray]:
     return np.array(executed), np.array(newest)
 
 
+def open_skin_store(path, param_hint: str) -> EpisodeStore:
+    """A store whose skin readings show where the face is, or a usage error that says why not."""
+    try:
+        store = EpisodeStore.open(path, mode="r")
+    except StoreError as e:
+        raise typer.BadParameter(str(e), param_hint=param_hint) from None
+    if schema.SKIN not in store.keys:
+        raise typer.BadParameter(f"{path} holds no skin readings to find the face by", param_hint=param_hint)
+    return store
+
+
 def main(ckpt: list[Path] = typer.Option(..., help="run folders or checkpoints of plug or usb policies"),
          split: str = typer.Option("val", help="the run's validation episodes (val) or its training ones (train)")):
     if split not in ("val", "train"):
@@ -95,12 +106,7 @@ def main(ckpt: list[Path] = typer.Option(..., help="run folders or checkpoints o
         runner = visk.Runner(info["path"])
         rows = {name: ([], [], []) for name in PHASES}  # expert, executed, newest moves (dx, dy, dz)
         for data, ids in zip(run["data"], run[f"{split}_episodes"]):
-            try:
-                store = EpisodeStore.open(data, mode="r")
-            except StoreError as e:
-                raise typer.BadParameter(str(e), param_hint="--ckpt") from None
-            if schema.SKIN not in store.keys:
-                raise typer.BadParameter(f"{data} holds no skin readings to find the phases by", param_hint="--ckpt")
+            store = open_skin_store(data, "--ckpt")
             for i in tqdm(ids, desc=f"replay {Path(info['run_dir']).name}", leave=False):
                 episode = store.episode(int(i), keys=sorted({"action", "proprio", schema.SKIN, *runner.keys}))
                 executed, newest = replay(runner, episode)

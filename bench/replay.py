@@ -15,7 +15,9 @@ would execute is compared with the expert's, per phase of the episode:
 
 For each phase: the expert's and the policy's median lateral speed (mm per step; the policy's also from
 its newest chunk alone, without the ensemble), how well their lateral moves agree in direction (mean
-cosine over the steps where the expert moves), the R^2 of the lateral move, and both median vertical
+cosine over the steps where the expert moves), the R^2 of the lateral move, how much of the expert's
+previous lateral move each carries on with (follow-on: a slide goes on the way it went, so at the face
+the expert's is well above 0; a policy that stops short of it averages the slides away), and both median vertical
 moves (mm per step: pressing on the face holds still, pushing home goes down; the arm's target
 integrates a policy's dz, so a small steady dz at the face presses to the arm's force cap). Plug and
 usb only: the tasks with a face to search. The phases are read from the store's skin, which every
@@ -69,6 +71,13 @@ def agreement(expert: np.ndarray, policy: np.ndarray) -> dict:
             "r2": float(1 - ((p - e) ** 2).sum() / spread) if spread > 0 else float("nan")}
 
 
+def follow_on(previous: np.ndarray, moves: np.ndarray) -> float:
+    """Least-squares slope b of moves ~ b * previous over lateral moves (N, 2): 1 carries the last move on
+    unchanged, 0 ignores it, < 0 turns back."""
+    energy = (previous ** 2).sum()
+    return float((moves * previous).sum() / energy) if energy > 0 else float("nan")
+
+
 def replay(runner: visk.Runner, episode: dict) -> tuple[np.ndarray, np.ndarray]:
     """One stored episode through the runner -> (executed moves, newest chunks' first moves), (T, ACTION_DIM)."""
     runner.reset(episode[schema.SKIN][0] if schema.SKIN in episode else None)
@@ -96,7 +105,8 @@ def main(ckpt: list[Path] = typer.Option(..., help="run folders or checkpoints o
     if split not in ("val", "train"):
         raise typer.BadParameter(f"unknown split {split!r}; allowed: val, train", param_hint="--split")
     print("| run | phase | steps | expert mm/step | policy mm/step | newest chunk mm/step | direction cosine | R^2 "
-          "| expert dz mm/step | policy dz mm/step |\n|---|---|---|---|---|---|---|---|---|---|")
+          "| expert follow-on | policy follow-on | expert dz mm/step | policy dz mm/step |\n"
+          "|---|---|---|---|---|---|---|---|---|---|---|---|")
     for path in ckpt:
         info = evaluate.checkpoint_info(path)
         if info["task"] not in FACE_TASKS:
@@ -104,22 +114,24 @@ def main(ckpt: list[Path] = typer.Option(..., help="run folders or checkpoints o
                                      f"{', '.join(FACE_TASKS)}", param_hint="--ckpt")
         run = torch.load(info["path"], map_location="cpu", weights_only=True)["run"]
         runner = visk.Runner(info["path"])
-        rows = {name: ([], [], []) for name in PHASES}  # expert, executed, newest moves (dx, dy, dz)
+        rows = {name: ([], [], [], []) for name in PHASES}  # expert, executed, newest, expert's previous moves
         for data, ids in zip(run["data"], run[f"{split}_episodes"]):
             store = open_skin_store(data, "--ckpt")
             for i in tqdm(ids, desc=f"replay {Path(info['run_dir']).name}", leave=False):
                 episode = store.episode(int(i), keys=sorted({"action", "proprio", schema.SKIN, *runner.keys}))
                 executed, newest = replay(runner, episode)
                 label = phases(episode[schema.SKIN], episode["proprio"][:, 2])
+                previous = np.concatenate([np.zeros_like(episode["action"][:1]), episode["action"][:-1]])
                 for k, name in enumerate(PHASES):
-                    for moves, source in zip(rows[name], (episode["action"], executed, newest)):
+                    for moves, source in zip(rows[name], (episode["action"], executed, newest, previous)):
                         moves.append(source[label == k, :3])
-        for name, (expert, executed, newest) in rows.items():
-            expert, executed, newest = (np.concatenate(m) for m in (expert, executed, newest))
+        for name, (expert, executed, newest, previous) in rows.items():
+            expert, executed, newest, previous = (np.concatenate(m) for m in (expert, executed, newest, previous))
             if not len(expert):
                 continue
             a, fresh = agreement(expert[:, :2], executed[:, :2]), agreement(expert[:, :2], newest[:, :2])
             cells = [a["expert_mm"], a["policy_mm"], fresh["policy_mm"], a["cosine"], a["r2"],
+                     follow_on(previous[:, :2], expert[:, :2]), follow_on(previous[:, :2], executed[:, :2]),
                      1000 * np.median(expert[:, 2]), 1000 * np.median(executed[:, 2])]
             print(f"| {Path(info['run_dir']).name} | {name} | {a['steps']} | "
                   + " | ".join("-" if np.isnan(v) else f"{v:.2f}" for v in cells) + " |")

@@ -38,6 +38,16 @@ def test_agreement_is_perfect_for_the_experts_own_moves_and_says_when_a_policy_s
     assert backwards["cosine"] == pytest.approx(-1) and backwards["r2"] < 0
 
 
+def test_follow_on_is_the_share_of_the_last_move_carried_on():
+    rng = np.random.default_rng(1)
+    previous = rng.normal(0, 0.002, (200, 2))
+    assert replay.follow_on(previous, previous) == pytest.approx(1)
+    assert replay.follow_on(previous, -0.5 * previous) == pytest.approx(-0.5)
+    turned = previous @ np.array([[0.0, 1.0], [-1.0, 0.0]])  # at right angles: nothing of it carried on
+    assert replay.follow_on(previous, 0.7 * previous + turned) == pytest.approx(0.7)
+    assert np.isnan(replay.follow_on(np.zeros((3, 2)), previous[:3]))
+
+
 def cli() -> typer.Typer:
     app = typer.Typer()
     app.command()(replay.main)
@@ -59,7 +69,7 @@ def test_a_tiny_run_replays_its_validation_episodes_as_a_rollout_would(tmp_path)
     assert out.exit_code == 0, out.output
     rows = [line[line.index("| tiny |"):].split(" | ") for line in out.output.splitlines() if "| tiny |" in line]
     assert {"approach", "face"} <= {r[1] for r in rows}  # the synthetic skin is pressed from step 5 on
-    assert all(len(r) == 10 for r in rows)  # run, phase, steps, 5 lateral measures, 2 vertical
+    assert all(len(r) == 12 for r in rows)  # run, phase, steps, 5 lateral measures, 2 follow-ons, 2 vertical
     assert sum(int(r[2]) for r in rows) == sum(len(EpisodeStore.open(store).episode(int(i))["action"])
                                                for i in EpisodeStore.open(store).split(0.1, 0)[0])
 

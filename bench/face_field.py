@@ -15,8 +15,9 @@ from the demos, for a policy that would read exactly:
 
 For every face step (bench.replay.phases) the expert's sideways move is predicted by the mean move of
 the `--neighbours` nearest face steps, in those features, of the other demos. Printed per feature:
-the R^2 of the expert's move, the predicted (mean) move's median speed, and how much of it points
-toward lined up; for the offset, also by distance from lined up.
+the R^2 of the expert's move, the predicted (mean) move's median speed, how much of it points toward
+lined up and how much goes around it (counter-clockwise positive: a spiral around lined up keeps this
+part, one around an unseen guess loses it); for the offset, also by distance from lined up.
 """
 import sys
 from pathlib import Path
@@ -60,13 +61,15 @@ def neighbour_means(features: np.ndarray, moves: np.ndarray, episodes: np.ndarra
 
 def agreement(predicted: np.ndarray, moves: np.ndarray, offset: np.ndarray) -> dict:
     """R^2 of the moves, the predicted moves' median speed (mm/step), their mean component toward lined
-    up (mm/step) and the share of them with a positive one."""
+    up (mm/step), the share of them with a positive one, and their mean component around lined up
+    (mm/step, counter-clockwise positive)."""
     radius = np.maximum(np.linalg.norm(offset, axis=1), 1e-9)
     inward = -(predicted * offset).sum(1) / radius
+    around = (offset[:, 0] * predicted[:, 1] - offset[:, 1] * predicted[:, 0]) / radius
     spread = ((moves - moves.mean(0)) ** 2).sum()
     return {"steps": len(moves), "r2": float(1 - ((predicted - moves) ** 2).sum() / spread) if spread > 0 else np.nan,
             "speed": float(np.median(np.linalg.norm(predicted, axis=1))),
-            "inward": float(inward.mean()), "inward_share": float((inward > 0).mean())}
+            "inward": float(inward.mean()), "inward_share": float((inward > 0).mean()), "around": float(around.mean())}
 
 
 def main(data: Path = typer.Option(..., help="an AnySkin episode store of plug or usb demos"),
@@ -82,7 +85,7 @@ def main(data: Path = typer.Option(..., help="an AnySkin episode store of plug o
     print(f"{len(move)} face steps in {len(np.unique(episode))} demos; expert: median speed "
           f"{np.median(speed):.2f} mm/step, median offset from the end {np.median(np.linalg.norm(offset, axis=1)):.1f} mm")
     print("| the policy reads | steps | R^2 of the expert's move | mean move's median speed mm/step "
-          "| toward lined up mm/step | share toward |\n|---|---|---|---|---|---|")
+          "| toward lined up mm/step | share toward | around lined up mm/step |\n|---|---|---|---|---|---|---|")
     features = {"offset": offset, "last move": steps["last_move"],
                 "offset and last move": np.c_[offset, steps["last_move"]]}
     rows = {name: (neighbour_means(f, move, episode, neighbours), np.ones(len(move), bool))
@@ -94,7 +97,7 @@ def main(data: Path = typer.Option(..., help="an AnySkin episode store of plug o
     for name, (predicted, band) in rows.items():
         if band.any():
             a = agreement(predicted[band], move[band], offset[band])
-            cells = [a["r2"], a["speed"], a["inward"], a["inward_share"]]
+            cells = [a["r2"], a["speed"], a["inward"], a["inward_share"], a["around"]]
             print(f"| {name} | {a['steps']} | " + " | ".join("-" if np.isnan(v) else f"{v:.2f}" for v in cells) + " |")
 
 

@@ -45,9 +45,11 @@ def test_a_move_set_by_where_the_hand_is_is_found_from_the_offset():
     move = 1.5 * tangent  # circling lined up: no part toward it
     predicted = face_field.neighbour_means(offset, move, np.arange(600) % 30, 5)
     a = face_field.agreement(predicted, move, offset)
-    assert a["r2"] > 0.9 and abs(a["inward"]) < 0.05
+    assert a["r2"] > 0.9 and abs(a["inward"]) < 0.05 and a["around"] > 1.4
     home = face_field.agreement(-0.3 * offset / np.linalg.norm(offset, axis=1, keepdims=True), move, offset)
     assert home["inward"] == pytest.approx(0.3) and home["inward_share"] == 1.0  # straight home
+    assert home["around"] == pytest.approx(0.0, abs=1e-12)
+    assert face_field.agreement(-move, move, offset)["around"] == pytest.approx(-1.5)  # clockwise
 
 
 def test_neighbours_come_from_other_episodes_only():
@@ -78,6 +80,7 @@ def test_a_tiny_store_gives_its_face_steps_and_a_table(tmp_path):
     out = CliRunner().invoke(cli(), ["--data", str(path), "--neighbours", "3"])
     assert out.exit_code == 0, out.output
     assert "| offset |" in out.output and "| last move |" in out.output
+    assert all(line.count("|") == 8 for line in out.output.splitlines() if line.startswith("| offset"))  # 7 cells
 
 
 def test_bad_input_exits_2(tmp_path):

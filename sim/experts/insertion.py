@@ -49,7 +49,7 @@ TOUCH_LAG = 1.0 * MM  # or the hand held back this far behind a downward command
 # the socket lies ahead in +x and +y; then it slides straight along +x until a blade catches in its slot,
 # and along that slot (+y, `groove` long) until it drops in.
 SEARCH = {"plug": dict(force=8.0, speed=0.02, push=12.0, lift_on_catch=False, drag=np.inf, dip=0.15 * MM, ride=0,
-                       path="corner", groove=10 * MM, corner=(5 * MM, 4 * MM)),
+                       path="corner", groove=10 * MM, corner=(5 * MM, 2 * MM)),
           "usb": dict(force=3.0, speed=0.01, push=6.0, lift_on_catch=True, drag=3.5, dip=0.06 * MM, ride=5,
                       path="spiral", groove=0.0, corner=None)}
 PITCH_PER_CLEARANCE = 1.4  # spiral pitch / clearance per side (1.8 let the noisy path miss holes)

@@ -187,8 +187,8 @@ def test_slides_go_straight_through_their_corners_and_are_then_used_up():
 
 
 def test_plug_feels_around_a_catch_on_the_face_before_searching_on():
-    """Held off its path on the face (a blade caught in its slot, a rim or a plate seam), the plug pushes, then
-    slides along the slots' long axis (+y of the fixture as it sees it) from the spot, then spirals locally there."""
+    """Held off its path on the face (a rim or a plate seam), the plug pushes, then slides along the slots' long
+    axis (the fixture's y as it sees it) both ways from the spot, then spirals locally there."""
     env = make_env("plug", sensors=(), camera_hz=0)
     obs, info = env.reset(config=env.task.sample_config(np.random.default_rng(0)), seed=0)
     expert = make_expert(env, seed=0)
@@ -206,7 +206,7 @@ def test_plug_feels_around_a_catch_on_the_face_before_searching_on():
     env.close()
     assert expert.phase == "search" and expert.main is big
     along = np.array([-expert.axis[1], expert.axis[0]]) * SEARCH["plug"]["groove"]
-    np.testing.assert_allclose(expert.path.corners, [held[:2] + along])
+    np.testing.assert_allclose(expert.path.corners, [held[:2] + along, held[:2] - along])
     local, = expert.feel
     assert local.radius == LOCAL_RADIUS
     np.testing.assert_allclose(local.centre, held[:2])
@@ -220,44 +220,22 @@ def test_usb_expert_inserts_where_dragging_on_forced_the_rim():
     assert r["success"], f"{r['failure']} after {r['steps']} steps"
 
 
-def test_plug_lands_short_of_its_guess_slides_along_x_then_along_the_slot_it_caught_in():
-    """What a policy can imitate: each move of the search follows from where the hand is and what it feels.
-    The plug is lowered 5 mm short in x and 4 mm short in y of its guess (the fixture's axes as it sees them),
-    slides +x until a blade catches in its slot, then +y along that slot until it drops in (seed 0)."""
+def test_plug_search_keeps_its_direction_from_step_to_step():
+    """What a policy can imitate: the first move along the fixture's x axis as the expert sees it, and most
+    search moves on within 25 deg of the last (seed 6: 61 %; the spiral's, same seed: 11 %)."""
     env = make_env("plug", sensors=(), camera_hz=0)
-    obs, info = env.reset(config=env.task.sample_config(np.random.default_rng(0)), seed=0)
-    expert = make_expert(env, seed=0)
+    obs, info = env.reset(config=env.task.sample_config(np.random.default_rng(6)), seed=6)
+    expert = make_expert(env, seed=6)
     expert.reset(obs, info)
-    across = np.array([-expert.axis[1], expert.axis[0]])
-    cx, cy = SEARCH["plug"]["corner"]
-    np.testing.assert_allclose(expert.start, expert.goal - np.r_[cx * expert.axis + cy * across, 0.0])
-    legs, done = [], False  # (which slide, unit move) per search step
+    moves, done = [], False
     while not done:
         action = expert.act(obs)
-        if expert.phase == "search" and isinstance(expert.path, Slides):
-            legs.append((expert.main is not None, action[:2] / np.linalg.norm(action[:2])))
-        obs, _, terminated, truncated, info = env.step(action)
+        if expert.phase == "search":
+            moves.append(action[:2] / np.linalg.norm(action[:2]))
+        obs, _, terminated, truncated, _ = env.step(action)
         done = terminated or truncated
     env.close()
-    assert info["success"]
-    first = np.array([m for along_slot, m in legs if not along_slot])
-    then = np.array([m for along_slot, m in legs if along_slot])
-    assert len(first) >= 3 and len(then) >= 3, "seed 0 catches a blade, then slides along its slot"
-    cos25 = np.cos(np.radians(25))
-    assert first[0] @ expert.axis > cos25 and np.mean(then @ across > cos25) > 0.7
-
-
-def test_plug_sweeps_around_its_guess_when_the_slide_across_misses():
-    env = make_env("plug", sensors=(), camera_hz=0)
-    obs, info = env.reset(config=env.task.sample_config(np.random.default_rng(0)), seed=0)
-    expert = make_expert(env, seed=0)
-    expert.reset(obs, info)
-    tcp = env.world.tcp_pose()[0]
-    expert._start_search(tcp)
-    np.testing.assert_allclose(expert.path.corners, [tcp[:2] + 2 * SEARCH["plug"]["corner"][0] * expert.axis])
-    while expert.path.advance(1 * MM):  # slid all the way across without a catch
-        pass
-    fallback = expert._main_path(expert.path.centre)
-    env.close()
-    assert isinstance(fallback, Sweep)
-    np.testing.assert_allclose(fallback.centre, expert.goal[:2])
+    moves = np.array(moves)
+    assert len(moves) > 50, "seed 6 searches for a while"
+    assert moves[0] @ expert.axis > np.cos(np.radians(35))
+    assert np.mean(np.sum(moves[1:] * moves[:-1], axis=1) > np.cos(np.radians(25))) > 0.6

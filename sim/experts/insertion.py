@@ -45,13 +45,10 @@ TOUCH_LAG = 1.0 * MM  # or the hand held back this far behind a downward command
 # and y is off, which the small spiral (LOCAL_RADIUS) does not reach (a trial search in lanes along x, plug
 # seed 0: seven catches 2-4 mm off in y before a lane passed over the slots). With it, plug seeds 0-24 need a
 # median 63 steps (85 without), all inserted.
-# corner: path "corner" only: (along x, along y) as seen, how far short of the guess the plug lands, so that
-# the socket lies ahead in +x and +y; then it slides straight along +x until a blade catches in its slot,
-# and along that slot (+y, `groove` long) until it drops in.
 SEARCH = {"plug": dict(force=8.0, speed=0.02, push=12.0, lift_on_catch=False, drag=np.inf, dip=0.15 * MM, ride=0,
-                       path="corner", groove=10 * MM, corner=(5 * MM, 2 * MM)),
+                       path="sweep", groove=7 * MM),
           "usb": dict(force=3.0, speed=0.01, push=6.0, lift_on_catch=True, drag=3.5, dip=0.06 * MM, ride=5,
-                      path="spiral", groove=0.0, corner=None)}
+                      path="spiral", groove=0.0)}
 PITCH_PER_CLEARANCE = 1.4  # spiral pitch / clearance per side (1.8 let the noisy path miss holes)
 SEARCH_RADIUS = 10 * MM
 SWEEP_RADIUS = 8 * MM  # a sweep's disc: over two sigma of where the pins land (perception 2.5 mm, grip +-3 mm along x)
@@ -118,14 +115,9 @@ class InsertionExpert(Expert):
         self.pitch = PITCH_PER_CLEARANCE * clearance_of(scene)
         style = SEARCH[self.env.task.name]
         self.search_force, self.search_speed, self.push_force = style["force"], style["speed"], style["push"]
-        self.lift_on_catch, self.path_style = style["lift_on_catch"], style["path"]
+        self.lift_on_catch, self.sweep = style["lift_on_catch"], style["path"] == "sweep"
         self.drag_lead, self.dip, self.ride = style["drag"] / STIFFNESS_POS, style["dip"], style["ride"]
-        across = np.array([-self.axis[1], self.axis[0]])  # the fixture's y as seen: along the slots
-        self.groove = style["groove"] * across
-        self.start = self.goal.copy()  # where the plug is lowered onto the face
-        if self.path_style == "corner" and self.touch:
-            self.start[:2] -= style["corner"][0] * self.axis + style["corner"][1] * across
-            self.across = 2 * style["corner"][0] * self.axis  # the slide along +x from there
+        self.groove = style["groove"] * np.array([-self.axis[1], self.axis[0]])  # along the slots, as seen
         self.baseline = self._shear()
         self.phase = "approach"
         self.touch_z = None
@@ -156,7 +148,7 @@ class InsertionExpert(Expert):
         target, target_rot = commanded_pose(self.world)
         press = None  # N to press down with, where in contact
         if self.phase == "approach":
-            waypoint, speed = self.start + [0, 0, ABOVE], prm.approach_speed
+            waypoint, speed = self.goal + [0, 0, ABOVE], prm.approach_speed
             if np.linalg.norm(tcp - waypoint) < 1 * MM:
                 self.phase = "descend"
             if tcp[2] > self.goal[2] + 2 * ABOVE:
@@ -166,7 +158,7 @@ class InsertionExpert(Expert):
             elif self._touching(tcp, target, lag_counts=False):  # a big error in height: touched on the way
                 self._start_search(tcp)
         if self.phase == "descend":
-            waypoint, speed = np.array([*self.start[:2], tcp[2] - 0.01]), prm.contact_speed
+            waypoint, speed = np.array([*self.goal[:2], tcp[2] - 0.01]), prm.contact_speed
             if self._touching(tcp, target):
                 self._start_search(tcp)
             elif not self.touch and tcp[2] < self.goal[2] + 1 * MM:
@@ -196,17 +188,14 @@ class InsertionExpert(Expert):
     def _start_search(self, tcp) -> None:
         self.phase = "search"
         self.touch_z = tcp[2]
-        self.path = (Slides([tcp[:2] + self.across], start=tcp[:2].copy()) if self.path_style == "corner"
-                     else self._main_path(tcp[:2].copy()))
+        self.path = self._main_path(tcp[:2].copy())
         self.main = None  # the main path, kept while feeling around a catch
         self.feel = []  # the feel-around's paths still to go
         self.caught = 0
         self.face = deque(maxlen=self.ride)  # the last `ride` heights slid at on the face
 
     def _main_path(self, centre: np.ndarray):
-        if self.path_style == "corner":  # the slide across missed: sweep around the guess
-            return Sweep(self.goal[:2].copy(), SWEEP_RADIUS, self.axis, self.rng)
-        if self.path_style == "sweep":
+        if self.sweep:
             return Sweep(centre, SWEEP_RADIUS, self.axis, self.rng)
         return Spiral(centre, SEARCH_RADIUS, self.pitch)
 
@@ -263,8 +252,7 @@ class InsertionExpert(Expert):
             self.caught, self.stalled_at = 0, tcp[:2].copy()
             if self.hooked and self.main is None:  # a catch: a hole may be a millimetre or two away
                 self.phase, self.main, spot = "search", self.path, tcp[:2].copy()
-                ways = [spot + self.groove] if self.path_style == "corner" else [spot + self.groove, spot - self.groove]
-                slides = [Slides(ways, start=spot)] if self.groove.any() else []
+                slides = [Slides([spot + self.groove, spot - self.groove], start=spot)] if self.groove.any() else []
                 self.path, *self.feel = slides + [Spiral(spot, LOCAL_RADIUS, self.pitch)]
             else:
                 self._lift_and_skip(tcp)

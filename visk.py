@@ -62,8 +62,8 @@ PRESETS = {
 }
 # With an observation history: a search that follows a path (a spiral, a sweep) depends on where along
 # the path the hand is, which one observation does not show; three steps show the motion. With the
-# spiral expert it did not help (plug, seed 0: 1 vs 1 of 10); with the straight slides the skin row led
-# over three seeds (4.0 vs 3.0 of 10, RESULTS.md). It trains ~2.5x slower.
+# spiral expert it did not help (plug, seed 0: 1 vs 1 of 10); with the straight slides it lifts both rows
+# and they tie over five seeds (3.2 vs 3.2 of 10, RESULTS.md). It trains ~2.5x slower.
 PRESETS["quick-h3"] = dataclasses.replace(PRESETS["quick"], history=3)
 
 

@@ -69,7 +69,8 @@ def agreement(predicted: np.ndarray, moves: np.ndarray, offset: np.ndarray) -> d
     spread = ((moves - moves.mean(0)) ** 2).sum()
     return {"steps": len(moves), "r2": float(1 - ((predicted - moves) ** 2).sum() / spread) if spread > 0 else np.nan,
             "speed": float(np.median(np.linalg.norm(predicted, axis=1))),
-            "inward": float(inward.mean()), "inward_share": float((inward > 0).mean()), "around": float(around.mean())}
+            "inward": float(inward.mean()), "inward_share": float((inward > 0).mean()),
+            "around": float(around.mean())}
 
 
 def main(data: Path = typer.Option(..., help="an AnySkin episode store of plug or usb demos"),

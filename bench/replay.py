@@ -17,9 +17,9 @@ For each phase: the expert's and the policy's median lateral speed (mm per step;
 its newest chunk alone, without the ensemble), how well their lateral moves agree in direction (mean
 cosine over the steps where the expert moves), the R^2 of the lateral move, how much of the expert's
 previous lateral move each carries on with (follow-on: a slide goes on the way it went, so at the face
-the expert's is well above 0; a policy that stops short of it averages the slides away), and both median vertical
-moves (mm per step: pressing on the face holds still, pushing home goes down; the arm's target
-integrates a policy's dz, so a small steady dz at the face presses to the arm's force cap). Plug and
+the expert's is well above 0; a policy far below it averages the slides away), and both median
+vertical moves (mm per step: pressing on the face holds still, pushing home goes down; the arm's
+target integrates a policy's dz, so a small steady dz at the face presses to the arm's force cap). Plug and
 usb only: the tasks with a face to search. The phases are read from the store's skin, which every
 AnySkin recording holds whatever the policy reads.
 """

@@ -12,7 +12,7 @@ from sim.probe import balanced_accuracy, fit_logistic
 
 # Two configurations per task that the full expert solves quickly (a small estimate error): the test checks
 # that the whole loop (touch, search, push) works through the real physics, not the success rate.
-CASES = {"plug": (9, 7), "usb": (0, 2)}
+CASES = {"plug": (4, 7), "usb": (0, 2)}
 
 
 @pytest.fixture(scope="module", params=sorted(CASES))
@@ -221,11 +221,12 @@ def test_usb_expert_inserts_where_dragging_on_forced_the_rim():
 
 
 def test_plug_search_keeps_its_direction_from_step_to_step():
-    """What a policy can imitate: the first move along the fixture's x axis as the expert sees it, and most
-    search moves on within 25 deg of the last (seed 6: 61 %; the spiral's, same seed: 11 %)."""
+    """What a policy can imitate: the first move along the fixture's x axis as the expert sees it, and about half
+    the search moves on within 25 deg of the last (seed 15: 53 %, the chamfers' catches turning the rest; seed 6
+    before the chamfers: 61 %, and the spiral's on it 11 %)."""
     env = make_env("plug", sensors=(), camera_hz=0)
-    obs, info = env.reset(config=env.task.sample_config(np.random.default_rng(6)), seed=6)
-    expert = make_expert(env, seed=6)
+    obs, info = env.reset(config=env.task.sample_config(np.random.default_rng(15)), seed=15)
+    expert = make_expert(env, seed=15)
     expert.reset(obs, info)
     moves, done = [], False
     while not done:
@@ -236,6 +237,6 @@ def test_plug_search_keeps_its_direction_from_step_to_step():
         done = terminated or truncated
     env.close()
     moves = np.array(moves)
-    assert len(moves) > 50, "seed 6 searches for a while"
+    assert len(moves) > 50, "seed 15 searches for a while"
     assert moves[0] @ expert.axis > np.cos(np.radians(35))
-    assert np.mean(np.sum(moves[1:] * moves[:-1], axis=1) > np.cos(np.radians(25))) > 0.6
+    assert np.mean(np.sum(moves[1:] * moves[:-1], axis=1) > np.cos(np.radians(25))) > 0.5

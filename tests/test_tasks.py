@@ -9,7 +9,8 @@ import pytest
 
 from sim.tasks import TASKS
 from sim.tasks.book import BOOK_DEPTH, BOOK_FRONT, RACK_FRONT, BookTask, tilt
-from sim.tasks.geom import MM, Box, compound_body, end_profile, rect_minus_holes, rot
+from sim.tasks.geom import MM, Box, chamfer_walls, compound_body, end_profile, grown, rect_minus_holes, rot
+from sim.tasks.plug import CHAMFER, CHAMFER_DROP, CLEARANCE
 from sim.tasks.standin import FloatingGrip, physics, step
 from sim.tasks.tolerance import CAREFUL, SEAM_DRAGS, card_trial, centred_config, force_in, insertion_trial, \
     seam_drag
@@ -105,11 +106,41 @@ def test_book_rack_stands_still(variation, client):
 
 @pytest.mark.parametrize("name", ["plug", "usb"])
 def test_straight_push_needs_alignment(name):
-    """Physics, not the check: aligned within the clearance a careful push inserts, 1 mm off it does not."""
+    """Physics, not the check: aligned within the clearance a careful push inserts, 1 mm off it does not (the
+    tips stay on the face, or on the plug's chamfer)."""
     task = TASKS[name]()
     assert insertion_trial(task, (0.25 * MM, 0.0), **CAREFUL)["ok"]
     m = insertion_trial(task, (0.0, 1.0 * MM), **CAREFUL)
-    assert not m["ok"] and m["depth"] < 1 * MM
+    assert not m["ok"] and m["depth"] < 1.5 * MM
+
+
+def test_chamfer_walls_narrow_a_hole_from_its_grown_outline_to_its_own():
+    hole = (1.0, 3.0, -2.0, 5.0)
+    walls = chamfer_walls(hole, 0.5, 0.3, -4.0, 0.0, (1, 1, 1, 1))
+    top = np.array([c for w in walls for c in w.top])
+    x0, x1, y0, y1 = grown(hole, 0.5)
+    rim, inner = top[top[:, 2] == 0.0], top[top[:, 2] == -0.3]
+    assert len(rim) == len(inner) == 8
+    assert set(map(tuple, rim[:, :2])) == {(x0, y0), (x1, y0), (x1, y1), (x0, y1)}
+    assert set(map(tuple, inner[:, :2])) == {(1.0, -2.0), (3.0, -2.0), (3.0, 5.0), (1.0, 5.0)}
+    for w in walls:
+        b = np.array(w.bottom)
+        assert np.all(b[:, 2] == -4.0) and np.array_equal(b[:, :2], np.array(w.top)[:, :2])
+        area = 0.5 * sum(b[i, 0] * b[i - 3, 1] - b[i - 3, 0] * b[i, 1] for i in range(4))  # shoelace, i -> i+1
+        assert area > 0, "counter-clockwise seen from above, as the mesh's faces assume"
+
+
+def test_plug_chamfer_holds_a_pressed_blade_on_its_slope_nearer_its_slot():
+    """Pressed 1.5 mm off across its slot, a blade slides a little down the chamfer toward the slot and stops
+    on the slope at the height its geometry gives there; 3.5 mm off it stays on the flat face."""
+    task = TASKS["plug"]()
+    m = insertion_trial(task, (1.5 * MM, 0.0), **CAREFUL)
+    off = m["offset"][0]
+    assert not m["ok"] and 0.5 * MM < off < 1.45 * MM
+    on_slope = CHAMFER_DROP * (1 - (off - CLEARANCE) / CHAMFER)  # the blade's outer edge on the slope
+    assert abs(m["depth"] - on_slope) < 0.1 * MM, (m["depth"] / MM, on_slope / MM)
+    m = insertion_trial(task, (3.5 * MM, 0.0), **CAREFUL)
+    assert abs(m["depth"]) < 0.05 * MM and abs(m["offset"][0] - 3.5 * MM) < 0.05 * MM
 
 
 @pytest.mark.parametrize("name", ["plug", "usb"])

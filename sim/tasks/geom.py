@@ -9,6 +9,9 @@ boxes stalls there. Resting 0.03 mm deep in box A, it enters box B less deep sid
 box-box test, which separates along the axis of least overlap, pushes it back out of B, every step (3 of 6
 drags across the plug strip stalled). A bottom whose ends curve up meets the seam's edge on a slope of a few
 degrees instead; that pin's end is a convex hull, so it and the fixture it meets get a thin margin.
+
+A chamfered hole (plug) is the same gap between boxes, grown at the top, with four sloped convex blocks (Hexa)
+around it that narrow it back to its size: convex hulls too, so that fixture gets the thin margin as well.
 """
 from __future__ import annotations
 
@@ -44,6 +47,22 @@ class Box:
     def rounded(self) -> bool:
         return self.round_x > 0 or self.round_y > 0
 
+    @property
+    def hull(self) -> bool:  # has a convex-hull piece, which needs THIN_MARGIN
+        return self.rounded
+
+
+@dataclass(frozen=True)
+class Hexa:
+    """A convex six-faced block: a bottom quad and the quad over it (body frame, m; both counter-clockwise seen
+    from above, top corner i over bottom corner i, each quad planar). A chamfer's sloped walls are these."""
+    bottom: tuple
+    top: tuple
+    rgba: tuple[float, float, float, float] = GREY
+    collide: bool = True
+    visual: bool = True
+    hull = True
+
 
 MAX_SHAPES = 16  # PyBullet silently drops the children of a shape array beyond 16
 ROUND_RADIUS = 8 * MM  # curvature of a rounded end: 1.5 mm of it rises 0.14 mm; a seam meets it at ~6 deg
@@ -64,14 +83,8 @@ def end_profile(half: float, length: float, segments: int = 8) -> list[tuple[flo
     return [(-half, HULL_HEIGHT)] + left + right + [(half, HULL_HEIGHT)]
 
 
-def _hull_file(outline, axis: int, half_across: float) -> str:
-    """A Wavefront file of the outline (along `axis`, 0 x or 1 y) extruded across the other horizontal axis
-    (PyBullet reads convex meshes only from files)."""
-    n = len(outline)
-    place = (lambda u, v, z: (u, v, z)) if axis == 0 else (lambda u, v, z: (v, u, z))
-    verts = [place(u, s * half_across, z) for s in (-1, 1) for u, z in outline]
-    faces = [list(range(n, 0, -1)), list(range(n + 1, 2 * n + 1))]
-    faces += [[i + 1, (i + 1) % n + 1, (i + 1) % n + 1 + n, i + 1 + n] for i in range(n)]
+def _obj_file(verts, faces) -> str:
+    """A Wavefront file of a mesh (PyBullet reads convex and visual meshes only from files); faces count from 1."""
     fd, path = tempfile.mkstemp(suffix=".obj", prefix="visk_hull_")
     with os.fdopen(fd, "w") as f:
         f.writelines(f"v {x:.9g} {y:.9g} {z:.9g}\n" for x, y, z in verts)
@@ -79,8 +92,26 @@ def _hull_file(outline, axis: int, half_across: float) -> str:
     return path
 
 
-def _collision_pieces(b: Box) -> list[tuple]:
-    """(shape type, half extents, position, mesh file) of a box: itself, or a box over a rounded hull."""
+def _hull_file(outline, axis: int, half_across: float) -> str:
+    """The outline (along `axis`, 0 x or 1 y) extruded across the other horizontal axis."""
+    n = len(outline)
+    place = (lambda u, v, z: (u, v, z)) if axis == 0 else (lambda u, v, z: (v, u, z))
+    verts = [place(u, s * half_across, z) for s in (-1, 1) for u, z in outline]
+    faces = [list(range(n, 0, -1)), list(range(n + 1, 2 * n + 1))]
+    faces += [[i + 1, (i + 1) % n + 1, (i + 1) % n + 1 + n, i + 1 + n] for i in range(n)]
+    return _obj_file(verts, faces)
+
+
+def _hexa_file(h: Hexa) -> str:
+    faces = [[4, 3, 2, 1], [5, 6, 7, 8]] + [[i + 1, (i + 1) % 4 + 1, (i + 1) % 4 + 5, i + 5] for i in range(4)]
+    return _obj_file(list(h.bottom) + list(h.top), faces)
+
+
+def _collision_pieces(b: Box | Hexa) -> list[tuple]:
+    """(shape type, half extents, position, mesh file) of a box: itself, or a box over a rounded hull; of a
+    Hexa: its mesh."""
+    if isinstance(b, Hexa):
+        return [(p.GEOM_MESH, (0.0, 0.0, 0.0), (0.0, 0.0, 0.0), _hexa_file(b))]
     if not b.rounded:
         return [(p.GEOM_BOX, b.half, b.pos, "")]
     if b.round_x > 0 and b.round_y > 0:
@@ -104,32 +135,42 @@ def _thin_margin(client: int, shape: int) -> None:
     p.removeBody(tmp, physicsClientId=client)
 
 
-def _shape_arrays(client: int, boxes: list[Box], sharp: bool) -> tuple[int, int, list[Box]]:
+def _visual_piece(b) -> tuple:
+    if isinstance(b, Hexa):
+        return p.GEOM_MESH, (0.0, 0.0, 0.0), (0.0, 0.0, 0.0), _hexa_file(b)
+    return p.GEOM_BOX, b.half, b.pos, ""
+
+
+def _shape_arrays(client: int, boxes: list, sharp: bool) -> tuple[int, int, list]:
     col = [piece for b in boxes if b.collide for piece in _collision_pieces(b)]
-    if len(col) > MAX_SHAPES:
-        raise ValueError(f"a shape array takes at most {MAX_SHAPES} collision shapes, got {len(col)}")
     vis = [b for b in boxes if b.visual]
-    cid = -1
-    if col:
-        types, halves, poss, files = zip(*col)
-        try:
+    vis_pieces = [_visual_piece(b) for b in vis]
+    cid = vid = -1
+    try:
+        if len(col) > MAX_SHAPES:
+            raise ValueError(f"a shape array takes at most {MAX_SHAPES} collision shapes, got {len(col)}")
+        if col:
+            types, halves, poss, files = zip(*col)
             cid = p.createCollisionShapeArray(list(types), halfExtents=list(halves), fileNames=list(files),
                                               meshScales=[(1, 1, 1)] * len(col), collisionFramePositions=list(poss),
                                               physicsClientId=client)
-        finally:
-            for path in files:
-                if path:
-                    os.unlink(path)
-        if sharp:
-            _thin_margin(client, cid)
-    vid = p.createVisualShapeArray([p.GEOM_BOX] * len(vis), halfExtents=[b.half for b in vis],
-                                   visualFramePositions=[b.pos for b in vis], physicsClientId=client) if vis else -1
+            if sharp:
+                _thin_margin(client, cid)
+        if vis:
+            types, halves, poss, files = zip(*vis_pieces)
+            vid = p.createVisualShapeArray(list(types), halfExtents=list(halves), fileNames=list(files),
+                                           meshScales=[(1, 1, 1)] * len(vis), visualFramePositions=list(poss),
+                                           physicsClientId=client)
+    finally:
+        for *_, path in col + vis_pieces:
+            if path:
+                os.unlink(path)
     return cid, vid, vis
 
 
-def compound_body(client: int, boxes: list[Box], pos, quat=(0, 0, 0, 1), mass: float = 0.0,
+def compound_body(client: int, boxes: list[Box | Hexa], pos, quat=(0, 0, 0, 1), mass: float = 0.0,
                   friction: float = 0.8, sharp: bool = False) -> int:
-    """One rigid body made of boxes.
+    """One rigid body made of boxes (and Hexa blocks).
 
     A shape array holds at most 16 boxes, so a static fixture with more is split into fixed, massless links
     (all at the base frame); a moving body must fit in one array, so that its mass and inertia are one base's.
@@ -140,7 +181,7 @@ def compound_body(client: int, boxes: list[Box], pos, quat=(0, 0, 0, 1), mass: f
     groups = [boxes[i:i + MAX_SHAPES] for i in range(0, len(boxes), MAX_SHAPES)]
     if mass > 0 and len(groups) > 1:
         raise ValueError(f"a moving body takes at most {MAX_SHAPES} boxes, got {len(boxes)}")
-    sharp = sharp or any(b.rounded for b in boxes)
+    sharp = sharp or any(b.hull for b in boxes)
     arrays = [_shape_arrays(client, g, sharp) for g in groups]
     n = len(arrays) - 1
     body = p.createMultiBody(mass, arrays[0][0], arrays[0][1], list(pos), list(quat),
@@ -252,6 +293,26 @@ def plate_with_holes(outer, holes, z0, z1, rgba, runs_along: str = "x") -> list[
     swap = lambda r: (r[2], r[3], r[0], r[1])  # noqa: E731
     return [box_between((a, c, z0), (b, d, z1), rgba)
             for c, d, a, b in rect_minus_holes(swap(outer), [swap(h) for h in holes])]
+
+
+def chamfer_walls(hole, width: float, drop: float, z0: float, z1: float, rgba) -> list[Hexa]:
+    """The four walls of a hole's chamfer (a lead-in), mitred at the corners: at the top z1 the opening is `width`
+    wider a side than the hole (x0, x1, y0, y1) and narrows to it `drop` lower; below that they are the hole's
+    walls down to z0. The plate around them needs the hole grown by `width` (`grown`)."""
+    x0, x1, y0, y1 = hole
+    inner = [(x0, y0), (x1, y0), (x1, y1), (x0, y1)]
+    outer = [(x - width if x == x0 else x + width, y - width if y == y0 else y + width) for x, y in inner]
+    walls = []
+    for k in range(4):
+        plan = [inner[k], outer[k], outer[(k + 1) % 4], inner[(k + 1) % 4]]
+        tops = (z1 - drop, z1, z1, z1 - drop)
+        walls.append(Hexa(tuple((x, y, z0) for x, y in plan), tuple((x, y, z) for (x, y), z in zip(plan, tops)), rgba))
+    return walls
+
+
+def grown(hole, by: float) -> tuple[float, float, float, float]:
+    x0, x1, y0, y1 = hole
+    return x0 - by, x1 + by, y0 - by, y1 + by
 
 
 def centred_rect(cx, cy, wx, wy):

@@ -5,11 +5,20 @@ two blade slots (separated along x) and a ground hole 12 mm towards -y, as on a 
 Plug frame: origin at the pinch point (body centre), z up, blades pointing down, blade pair along x,
 pinched across y. Blades are 2 mm thick in collision (1.5 mm seen): thinner ones are pushed through walls.
 Clearance 0.5 mm a side: the feasibility study (REFERENCE 4) found 18/20 with touch and 0/20 without.
+
+Why the holes are chamfered, as a real receptacle's are: on a flat face a blade 1 mm off its slot feels the same
+as one 5 mm off, so nothing felt says which way to go and a policy can only learn the demos' average search, a
+slow drift (RESULTS, first section). On the 30 deg chamfer a blade up to 2.5 mm off rests on a slope that pushes
+it toward its slot: the push loads the pads differently for each direction (the skin reads it), moves the hand a
+little against the arm's stiffness (a person feels that give and follows it), and is too weak to slide the blade
+in against the arm's hold (measured: a press held in place ends 0.3 mm nearer, still on the slope).
 """
 from __future__ import annotations
 
+import numpy as np
+
 from sim.tasks.geom import BLACK, DARK, METAL, MM, RED, ROUND_END, WHITE, Box, box_between, centred_rect, \
-    plate_with_holes
+    chamfer_walls, grown, plate_with_holes
 from sim.tasks.held import HeldObjectTask, spawn_insertion
 
 CLEARANCE = 0.5 * MM  # per side
@@ -21,6 +30,8 @@ GROUND_OFFSET = 12.0 * MM  # ground pin centre from the blade-pair centre, along
 SOCKET_PITCH = 40 * MM
 N_SOCKETS = 4
 TOP, DEPTH = 38 * MM, 20 * MM  # strip height; socket depth (blades 16 mm, so the plug face seats on the top)
+CHAMFER = 2.0 * MM  # each hole's top is this much wider a side, narrowing to the hole over CHAMFER_DROP
+CHAMFER_DROP = CHAMFER * float(np.tan(np.radians(30.0)))
 SEATED = 14 * MM  # blade tips this deep count as inserted (plug face within 2 mm of the strip)
 
 # body half extents (m), colour, blade-pair y offset from the pinch point, ground pin?
@@ -49,7 +60,9 @@ def strip_boxes() -> list[Box]:
     outer = (-28 * MM, 28 * MM, -(N_SOCKETS - 1) * SOCKET_PITCH - 30 * MM, 45 * MM)
     floor = box_between((outer[0], outer[2], 0.0), (outer[1], outer[3], TOP - DEPTH), DARK)
     switch = box_between((-8 * MM, 24 * MM, TOP), (8 * MM, 38 * MM, TOP + 5 * MM), RED)  # marks the first socket
-    return [floor, switch] + plate_with_holes(outer, holes, TOP - DEPTH, TOP, WHITE)
+    plate = plate_with_holes(outer, [grown(h, CHAMFER) for h in holes], TOP - DEPTH, TOP, WHITE)
+    return [floor, switch] + plate + [w for h in holes for w in chamfer_walls(h, CHAMFER, CHAMFER_DROP, TOP - DEPTH,
+                                                                             TOP, WHITE)]
 
 
 def plug_boxes(variation):

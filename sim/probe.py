@@ -1,4 +1,4 @@
-"""Does the skin feel contact? `python -m sim.probe --task plug [--episodes N] [--seed S]`.
+"""Does the skin feel contact? `python -m sim.probe --task plug [--episodes N] [--seed S] [--held-press N]`.
 
 Records expert episodes with the skin on and fits one simple probe, a class-balanced logistic regression in
 numpy (features standardised on the fit episodes), on the first episodes; it prints the balanced accuracy on
@@ -20,7 +20,15 @@ step's 10 readings: a held object rubbing on something shakes the reading within
 does not, and a pinch's shear that a contact left locked in reads as a steady change, not as a shaking one.
 
 As information it also probes each expert phase against all other steps (inserted, swiping, pivoting...), and
-prints how big the skin change is in free steps and in pressed ones.
+prints how big the skin change is in free steps and in pressed ones. For plug and usb it probes which way the
+hole is (the sign of the pins' offset from their holes, along each fixture axis) on the steps where the pins
+are pressed partly below the face, on a chamfer's slope or tipped into a hole's edge: what touch must tell a
+policy that vision has brought to within a few millimetres. The expert slides down a slope as it gives (its
+command follows the hand), which unloads the pads; --held-press N probes the state a policy that holds still
+ends in instead: N trials of the no-touch expert lowering the pins onto the face 0.8-2.2 mm off along one
+fixture axis (up to 0.4 mm along the other) and pressing in place, 9 s from the start pose; which way the
+hole is along that axis, from the last step's mean skin reading (raw: a policy has no baseline) and from
+proprioception, scored leave-one-trial-out on the trials whose pins rest on a slope.
 """
 from __future__ import annotations
 
@@ -35,6 +43,9 @@ from sim.experts import make_expert
 
 PRESSED_N = 2.0  # N, mean pressing force (pressing_force) over a control step: pressed
 TOUCH_N = 0.5  # N, below this the object is free; between the two a light touch, left out
+DIPPED = (0.05e-3, 2e-3)  # m: pins pressed this far below the face are on a chamfer or tipped into a hole's edge
+PRESS_OFF, PRESS_ACROSS = (0.8e-3, 2.2e-3), 0.4e-3  # m: a held press's aim off the holes, along and across its axis
+PRESS_STEPS = 90  # 9 s from the start pose: over the aim, lowered, pressed in place for about 5 s
 HELD_OUT = 1 / 3  # this fraction of the episodes (the last ones) is the test set
 # BASELINE: the median of the readings of the second control step: not of the reset observation (the reset
 # snapshot feeds the skin model one copy of the pad contacts, a control step two or three copies per 10 ms
@@ -86,7 +97,8 @@ def record(task: str, episodes: int, seed: int) -> list[dict]:
         expert.reset(obs, info)
         forces = []  # this control step's physics steps
         env.world.add_step_callback(lambda world: forces.append(pressing_force(world, env.task)))
-        rows = {"skin": [], "proprio": [], "force": [], "phase": []}
+        rows = {"skin": [], "proprio": [], "force": [], "phase": [], "offset": [], "depth": []}
+        insertion = hasattr(env.task.scene, "pins")
         done = False
         while not done:
             action = expert.act(obs)
@@ -98,6 +110,9 @@ def record(task: str, episodes: int, seed: int) -> list[dict]:
             rows["proprio"].append(obs["proprio"])
             rows["force"].append(np.mean(forces))
             rows["phase"].append(phase)
+            m = env.task.scene.measure() if insertion else {"offset": np.full(2, np.nan), "depth": np.nan}
+            rows["offset"].append(m["offset"])
+            rows["depth"].append(m["depth"])
         ep = {k: np.array(v) for k, v in rows.items()}
         baseline = np.median(ep["skin"][1], axis=0)  # see BASELINE
         ep["change"] = np.linalg.norm(ep["skin"].mean(1) - baseline, axis=1)  # uT, for the printout
@@ -109,6 +124,43 @@ def record(task: str, episodes: int, seed: int) -> list[dict]:
               f"{1 - scored.mean():.0%} light touch, {'ok' if ep['success'] else 'failed'}", flush=True)
     env.close()
     return out
+
+
+def held_press(task: str, trials: int, seed: int) -> dict:
+    """Per trial: the last step's mean skin reading, proprio, and the pins' offset (m) and depth (m) then."""
+    env = make_env(task, sensors=("skin",), camera_hz=0)
+    rng = np.random.default_rng(seed)
+    out = {"skin": [], "proprio": [], "offset": [], "depth": [], "axis": []}
+    for i in range(trials):
+        config = env.task.sample_config(rng)
+        axis = i % 2
+        aim = np.zeros(2)
+        aim[axis] = rng.choice([-1.0, 1.0]) * rng.uniform(*PRESS_OFF)
+        aim[1 - axis] = rng.uniform(-PRESS_ACROSS, PRESS_ACROSS)
+        obs, info = env.reset(config=config, seed=seed + i)
+        expert = make_expert(env, seed=seed + i, touch=False, perception_mm=0.0, perception_yaw_deg=0.0,
+                             perturb_deg=0.0)
+        expert.reset(obs, info)
+        # Its guess is for the nominal grasp: take the grasp's offset along the pad (fixture x) out, then aim off.
+        yaw = np.radians(config["fixture"]["yaw_deg"])
+        turn = np.array([[np.cos(yaw), -np.sin(yaw)], [np.sin(yaw), np.cos(yaw)]])
+        expert.goal[:2] += turn @ (aim - [config["grasp"]["offset_x"], 0.0])
+        for _ in range(PRESS_STEPS):
+            obs, _, terminated, _, _ = env.step(expert.act(obs))
+            if terminated:
+                break
+        m = env.task.scene.measure()
+        for key, value in (("skin", obs["skin"].mean(0)), ("proprio", obs["proprio"]), ("offset", m["offset"]),
+                           ("depth", m["depth"]), ("axis", axis)):
+            out[key].append(value)
+    env.close()
+    return {k: np.array(v) for k, v in out.items()}
+
+
+def leave_one_out(x: np.ndarray, y: np.ndarray) -> float:
+    """Balanced accuracy of the logistic probe, each sample predicted by a probe fit on all the others."""
+    pred = np.array([fit_logistic(np.delete(x, i, 0), np.delete(y, i))(x[i:i + 1])[0] for i in range(len(y))])
+    return balanced_accuracy(y, pred)
 
 
 def fit_logistic(x: np.ndarray, y: np.ndarray, steps: int = 2000, lr: float = 0.5, l2: float = 1e-3):
@@ -149,7 +201,10 @@ def main(argv=None) -> int:
     ap.add_argument("--task", required=True, choices=TASKS)
     ap.add_argument("--episodes", type=int, default=12)
     ap.add_argument("--seed", type=int, default=1000)
+    ap.add_argument("--held-press", type=int, default=0, metavar="N", help="plug, usb: N held presses instead")
     args = ap.parse_args(argv)
+    if args.held_press:
+        return held_press_report(args.task, args.held_press, args.seed)
     if args.episodes < 2:
         raise SystemExit(f"--episodes must be >= 2 (some to fit, some held out), got {args.episodes}")
     eps = record(args.task, args.episodes, args.seed)
@@ -173,6 +228,17 @@ def main(argv=None) -> int:
             return e["phase"] == ph, np.ones(len(e["phase"]), bool)
         print(f"phase {phase:9s} vs rest: skin {fmt(probe(train, test, 'skin', is_phase))}, "
               f"proprio {fmt(probe(train, test, 'proprio', is_phase))}")
+    def dipped(e):
+        return labels(e["force"])[0] & (e["depth"] > DIPPED[0]) & (e["depth"] < DIPPED[1])
+
+    n_dipped = sum(int(dipped(e).sum()) for e in test)
+    for axis, name in enumerate("xy" if n_dipped else ""):
+        def hole_ahead(e, a=axis):
+            return e["offset"][:, a] < 0, dipped(e)
+        print(f"which way the hole is along the fixture's {name}, pins pressed {DIPPED[0] * 1e3:.2f}-"
+              f"{DIPPED[1] * 1e3:.0f} mm below the face ({n_dipped} test steps): skin "
+              f"{fmt(probe(train, test, 'skin', hole_ahead))}, "
+              f"proprio {fmt(probe(train, test, 'proprio', hole_ahead))}")
     change = np.concatenate([e["change"] for e in eps])
     pressed = np.concatenate([labels(e["force"])[0] for e in eps])
     for name, sel in (("free", scored & ~pressed), ("pressed", pressed)):
@@ -180,6 +246,26 @@ def main(argv=None) -> int:
             c = change[sel]
             print(f"skin change |reading - baseline| (uT), {name:7s}: median {np.median(c):6.1f}, "
                   f"95th pct {np.percentile(c, 95):6.1f}, max {c.max():6.1f}  ({sel.sum()} steps)")
+    return 0
+
+
+def held_press_report(task: str, trials: int, seed: int) -> int:
+    if task not in ("plug", "usb"):
+        raise SystemExit(f"--held-press needs an insertion task (plug or usb), got {task!r}")
+    if trials < 8:
+        raise SystemExit(f"--held-press must be >= 8 (four or more trials per axis), got {trials}")
+    r = held_press(task, trials, seed)
+    went_in, on_face = r["depth"] > DIPPED[1], r["depth"] < DIPPED[0]
+    print(f"{trials} held presses: {went_in.sum()} went in, {on_face.sum()} rest on the face, "
+          f"{trials - went_in.sum() - on_face.sum()} between ({DIPPED[0] * 1e3:.2f}-{DIPPED[1] * 1e3:.0f} mm down)")
+    for axis, name in enumerate("xy"):
+        sel = (r["axis"] == axis) & ~went_in & ~on_face
+        y = r["offset"][sel, axis] < 0
+        if y.all() or not y.any():
+            print(f"which way the hole is along the fixture's {name}: one side only in {sel.sum()} trials, not scored")
+            continue
+        print(f"which way the hole is along the fixture's {name} ({sel.sum()} trials, leave one out): skin "
+              f"{leave_one_out(r['skin'][sel], y):5.1%}, proprio {leave_one_out(r['proprio'][sel], y):5.1%}")
     return 0
 
 

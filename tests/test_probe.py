@@ -2,7 +2,7 @@ import numpy as np
 import pytest
 
 from schema import SKIN_DIM
-from sim.probe import labels, main, probe, record, skin_features
+from sim.probe import DIPPED, PRESS_OFF, held_press, labels, leave_one_out, main, probe, record, skin_features
 
 
 def test_labels_leave_light_touches_out():
@@ -44,10 +44,11 @@ def test_probe_scores_only_labelled_steps():
 
 def test_recorded_plug_episode_skin_feels_pressing():
     # one short plug episode through the real physics and skin model: touch, search, insert
-    runs = [record("plug", episodes=1, seed=1001)[0] for _ in range(2)]  # 77 steps (1000 finds the slots in 41)
+    runs = [record("plug", episodes=1, seed=1001)[0] for _ in range(2)]
     ep = runs[0]
     n = len(ep["phase"])
     assert ep["skin"].shape == (n, SKIN_DIM + 10) and ep["force"].shape == (n,) and len(ep["proprio"]) == n
+    assert ep["offset"].shape == (n, 2) and ep["depth"][-1] > 0.01  # the pins' offset and depth are recorded
     pressed, scored = labels(ep["force"])
     free = scored & ~pressed
     assert pressed.sum() > 5 and free.sum() > 5
@@ -58,3 +59,28 @@ def test_recorded_plug_episode_skin_feels_pressing():
 def test_cli_rejects_too_few_episodes():
     with pytest.raises(SystemExit, match="--episodes must be >= 2"):
         main(["--task", "plug", "--episodes", "1"])
+
+
+def test_held_press_rests_the_blades_on_the_chamfer_off_their_aim_axis():
+    """The no-touch expert aimed off the slots along fixture x, then y: the pins end on a chamfer's slope, on the
+    side they were aimed at (a press held in place slides them in a little, not home)."""
+    r = held_press("plug", trials=2, seed=1000)
+    assert r["skin"].shape == (2, SKIN_DIM) and r["offset"].shape == (2, 2) and list(r["axis"]) == [0, 1]
+    for i, axis in enumerate(r["axis"]):
+        assert DIPPED[0] < r["depth"][i] < DIPPED[1], r["depth"][i]
+        assert 0.5e-3 < abs(r["offset"][i, axis]) < PRESS_OFF[1] + 0.5e-3
+
+
+def test_leave_one_out_scores_a_separable_direction_perfectly_and_noise_near_chance():
+    rng = np.random.default_rng(0)
+    y = np.arange(40) % 2 == 0
+    x = rng.normal(size=(40, 3)) + 4.0 * y[:, None]
+    assert leave_one_out(x, y) == 1.0
+    assert 0.2 < leave_one_out(rng.normal(size=(40, 3)), y) < 0.8
+
+
+def test_cli_held_press_needs_an_insertion_task_and_enough_trials():
+    with pytest.raises(SystemExit, match="insertion task"):
+        main(["--task", "card", "--held-press", "10"])
+    with pytest.raises(SystemExit, match="--held-press must be >= 8"):
+        main(["--task", "plug", "--held-press", "3"])

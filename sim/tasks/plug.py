@@ -11,7 +11,7 @@ as one 5 mm off, so nothing felt says which way to go and a policy can only lear
 slow drift (RESULTS, first section). On the 30 deg chamfer a blade up to 2.5 mm off rests on a slope that pushes
 it toward its slot: the push loads the pads differently for each direction (the skin reads it), moves the hand a
 little against the arm's stiffness (a person feels that give and follows it), and is too weak to slide the blade
-in against the arm's hold (measured: a press held in place ends 0.3 mm nearer, still on the slope).
+in against the arm's hold (a 12 N press held in place ends 0.25-0.3 mm nearer, still on the slope).
 """
 from __future__ import annotations
 

@@ -40,11 +40,12 @@ import pybullet as p
 from schema import SKIN_CHIPS, TASKS
 from sim.env import make_env
 from sim.experts import make_expert
+from sim.tasks.geom import MM, rot, yaw_quat
 
 PRESSED_N = 2.0  # N, mean pressing force (pressing_force) over a control step: pressed
 TOUCH_N = 0.5  # N, below this the object is free; between the two a light touch, left out
-DIPPED = (0.05e-3, 2e-3)  # m: pins pressed this far below the face are on a chamfer or tipped into a hole's edge
-PRESS_OFF, PRESS_ACROSS = (0.8e-3, 2.2e-3), 0.4e-3  # m: a held press's aim off the holes, along and across its axis
+DIPPED = (0.05 * MM, 2 * MM)  # m: pins pressed this far below the face are on a chamfer or tipped into a hole's edge
+PRESS_OFF, PRESS_ACROSS = (0.8 * MM, 2.2 * MM), 0.4 * MM  # a held press's aim off the holes, along and across its axis
 PRESS_STEPS = 90  # 9 s from the start pose: over the aim, lowered, pressed in place for about 5 s
 HELD_OUT = 1 / 3  # this fraction of the episodes (the last ones) is the test set
 # BASELINE: the median of the readings of the second control step: not of the reset observation (the reset
@@ -142,8 +143,7 @@ def held_press(task: str, trials: int, seed: int) -> dict:
                              perturb_deg=0.0)
         expert.reset(obs, info)
         # Its guess is for the nominal grasp: take the grasp's offset along the pad (fixture x) out, then aim off.
-        yaw = np.radians(config["fixture"]["yaw_deg"])
-        turn = np.array([[np.cos(yaw), -np.sin(yaw)], [np.sin(yaw), np.cos(yaw)]])
+        turn = rot(yaw_quat(np.radians(config["fixture"]["yaw_deg"])))[:2, :2]
         expert.goal[:2] += turn @ (aim - [config["grasp"]["offset_x"], 0.0])
         for _ in range(PRESS_STEPS):
             obs, _, terminated, _, _ = env.step(expert.act(obs))
@@ -196,6 +196,26 @@ def probe(train: list[dict], test: list[dict], feature: str, label) -> float:
     return balanced_accuracy(y_te, fit_logistic(x_tr, y_tr)(x_te))
 
 
+def held_press_report(task: str, trials: int, seed: int) -> int:
+    if task not in ("plug", "usb"):
+        raise SystemExit(f"--held-press needs an insertion task (plug or usb), got {task!r}")
+    if trials < 8:
+        raise SystemExit(f"--held-press must be >= 8 (four or more trials per axis), got {trials}")
+    r = held_press(task, trials, seed)
+    went_in, on_face = r["depth"] > DIPPED[1], r["depth"] < DIPPED[0]
+    print(f"{trials} held presses: {went_in.sum()} went in, {on_face.sum()} rest on the face, "
+          f"{trials - went_in.sum() - on_face.sum()} between ({DIPPED[0] / MM:.2f}-{DIPPED[1] / MM:.0f} mm down)")
+    for axis, name in enumerate("xy"):
+        sel = (r["axis"] == axis) & ~went_in & ~on_face
+        y = r["offset"][sel, axis] < 0
+        if y.all() or not y.any():
+            print(f"which way the hole is along the fixture's {name}: one side only in {sel.sum()} trials, not scored")
+            continue
+        print(f"which way the hole is along the fixture's {name} ({sel.sum()} trials, leave one out): skin "
+              f"{leave_one_out(r['skin'][sel], y):5.1%}, proprio {leave_one_out(r['proprio'][sel], y):5.1%}")
+    return 0
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--task", required=True, choices=TASKS)
@@ -228,6 +248,7 @@ def main(argv=None) -> int:
             return e["phase"] == ph, np.ones(len(e["phase"]), bool)
         print(f"phase {phase:9s} vs rest: skin {fmt(probe(train, test, 'skin', is_phase))}, "
               f"proprio {fmt(probe(train, test, 'proprio', is_phase))}")
+
     def dipped(e):
         return labels(e["force"])[0] & (e["depth"] > DIPPED[0]) & (e["depth"] < DIPPED[1])
 
@@ -235,8 +256,8 @@ def main(argv=None) -> int:
     for axis, name in enumerate("xy" if n_dipped else ""):
         def hole_ahead(e, a=axis):
             return e["offset"][:, a] < 0, dipped(e)
-        print(f"which way the hole is along the fixture's {name}, pins pressed {DIPPED[0] * 1e3:.2f}-"
-              f"{DIPPED[1] * 1e3:.0f} mm below the face ({n_dipped} test steps): skin "
+        print(f"which way the hole is along the fixture's {name}, pins pressed {DIPPED[0] / MM:.2f}-"
+              f"{DIPPED[1] / MM:.0f} mm below the face ({n_dipped} test steps): skin "
               f"{fmt(probe(train, test, 'skin', hole_ahead))}, "
               f"proprio {fmt(probe(train, test, 'proprio', hole_ahead))}")
     change = np.concatenate([e["change"] for e in eps])
@@ -246,26 +267,6 @@ def main(argv=None) -> int:
             c = change[sel]
             print(f"skin change |reading - baseline| (uT), {name:7s}: median {np.median(c):6.1f}, "
                   f"95th pct {np.percentile(c, 95):6.1f}, max {c.max():6.1f}  ({sel.sum()} steps)")
-    return 0
-
-
-def held_press_report(task: str, trials: int, seed: int) -> int:
-    if task not in ("plug", "usb"):
-        raise SystemExit(f"--held-press needs an insertion task (plug or usb), got {task!r}")
-    if trials < 8:
-        raise SystemExit(f"--held-press must be >= 8 (four or more trials per axis), got {trials}")
-    r = held_press(task, trials, seed)
-    went_in, on_face = r["depth"] > DIPPED[1], r["depth"] < DIPPED[0]
-    print(f"{trials} held presses: {went_in.sum()} went in, {on_face.sum()} rest on the face, "
-          f"{trials - went_in.sum() - on_face.sum()} between ({DIPPED[0] * 1e3:.2f}-{DIPPED[1] * 1e3:.0f} mm down)")
-    for axis, name in enumerate("xy"):
-        sel = (r["axis"] == axis) & ~went_in & ~on_face
-        y = r["offset"][sel, axis] < 0
-        if y.all() or not y.any():
-            print(f"which way the hole is along the fixture's {name}: one side only in {sel.sum()} trials, not scored")
-            continue
-        print(f"which way the hole is along the fixture's {name} ({sel.sum()} trials, leave one out): skin "
-              f"{leave_one_out(r['skin'][sel], y):5.1%}, proprio {leave_one_out(r['proprio'][sel], y):5.1%}")
     return 0
 
 

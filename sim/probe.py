@@ -127,6 +127,18 @@ def record(task: str, episodes: int, seed: int) -> list[dict]:
     return out
 
 
+def aimed_press(env, config: dict, aim: np.ndarray, seed: int):
+    """Reset env to config; the no-touch expert with no perception error or noise, aimed `aim` (m, along the
+    fixture's x and y) off the holes: it lowers the pins there and presses in place. Returns (obs, expert)."""
+    obs, info = env.reset(config=config, seed=seed)
+    expert = make_expert(env, seed=seed, touch=False, perception_mm=0.0, perception_yaw_deg=0.0, perturb_deg=0.0)
+    expert.reset(obs, info)
+    # Its guess is for the nominal grasp: take the grasp's offset along the pad (fixture x) out, then aim off.
+    turn = rot(yaw_quat(np.radians(config["fixture"]["yaw_deg"])))[:2, :2]
+    expert.goal[:2] += turn @ (np.asarray(aim) - [config["grasp"]["offset_x"], 0.0])
+    return obs, expert
+
+
 def held_press(task: str, trials: int, seed: int) -> dict:
     """Per trial: the last step's mean skin reading, proprio, and the pins' offset (m) and depth (m) then."""
     env = make_env(task, sensors=("skin",), camera_hz=0)
@@ -138,13 +150,7 @@ def held_press(task: str, trials: int, seed: int) -> dict:
         aim = np.zeros(2)
         aim[axis] = rng.choice([-1.0, 1.0]) * rng.uniform(*PRESS_OFF)
         aim[1 - axis] = rng.uniform(-PRESS_ACROSS, PRESS_ACROSS)
-        obs, info = env.reset(config=config, seed=seed + i)
-        expert = make_expert(env, seed=seed + i, touch=False, perception_mm=0.0, perception_yaw_deg=0.0,
-                             perturb_deg=0.0)
-        expert.reset(obs, info)
-        # Its guess is for the nominal grasp: take the grasp's offset along the pad (fixture x) out, then aim off.
-        turn = rot(yaw_quat(np.radians(config["fixture"]["yaw_deg"])))[:2, :2]
-        expert.goal[:2] += turn @ (aim - [config["grasp"]["offset_x"], 0.0])
+        obs, expert = aimed_press(env, config, aim, seed + i)
         for _ in range(PRESS_STEPS):
             obs, _, terminated, _, _ = env.step(expert.act(obs))
             if terminated:

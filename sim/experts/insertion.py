@@ -253,11 +253,14 @@ class InsertionExpert(Expert):
             away = (point - tcp[:2]) / max(np.linalg.norm(point - tcp[:2]), 1e-9)
             back = BACK_OFF * away if dipped and self.caught >= CAUGHT_STEPS else 0.0
             if dipped and self.feels:
-                self.phase, self.hold, self.held, self.tries = "feel", tcp[:2] - back, 0, 0
+                self._start_feel(tcp[:2] - back)
                 return self._feel_step(tcp, target)
             self._start_insert(tcp, -back, hooked=True)
             return self._insert_step(tcp)
         return np.array([*point, tcp[2]]), self.search_speed, self.search_force
+
+    def _start_feel(self, xy: np.ndarray) -> None:
+        self.phase, self.hold, self.held, self.tries = "feel", xy, 0, 0
 
     def _feel_step(self, tcp, target):
         """Press in place; after FEEL_HOLD steps, step beyond where the slope pushed the hand, or give up and push."""

@@ -5,11 +5,10 @@ import pytest
 from sim.env import make_env
 from sim.expert import run_episode
 from sim.experts import make_expert
-from sim.experts.common import commanded_pose
-from sim.experts.insertion import (CAUGHT_STEPS, FEEL_HOLD, FEEL_STEP, LOCAL_RADIUS, SAME_SPOT, SEARCH, STALL_STEPS,
-                                    Slides, Spiral, Sweep, spiral_point)
-from sim.tasks.geom import MM, rot, yaw_quat
-from sim.probe import aimed_press, balanced_accuracy, fit_logistic
+from sim.experts.insertion import (CAUGHT_STEPS, LOCAL_RADIUS, SAME_SPOT, SEARCH, STALL_STEPS, Slides, Spiral, Sweep,
+                                    spiral_point)
+from sim.tasks.geom import MM
+from sim.probe import balanced_accuracy, fit_logistic
 
 # Two configurations per task that the full expert solves quickly (a small estimate error): the test checks
 # that the whole loop (touch, search, push) works through the real physics, not the success rate.
@@ -241,36 +240,3 @@ def test_plug_search_keeps_its_direction_from_step_to_step():
     assert len(moves) > 50, "seed 15 searches for a while"
     assert moves[0] @ expert.axis > np.cos(np.radians(35))
     assert np.mean(np.sum(moves[1:] * moves[:-1], axis=1) > np.cos(np.radians(25))) > 0.5
-
-
-@pytest.mark.parametrize("aim", [(-1.5, 0.0), (0.0, 1.2)])
-def test_plug_on_a_chamfer_holds_still_then_steps_the_way_the_slope_pushes(aim):
-    """Pins pressed onto a chamfer's slope off their slots: the expert holds its command for FEEL_HOLD steps,
-    then steps it toward the slots (the way the slope pushed the hand, which only the feel tells), and the pins go in.
-    Off along y the step also goes along x (seed 1000: 0.44 mm, 0.41 toward the slots): the slots' x walls
-    slope too."""
-    env = make_env("plug", sensors=(), camera_hz=0)
-    config = env.task.sample_config(np.random.default_rng(1000))
-    obs, expert = aimed_press(env, config, np.array(aim) * MM, seed=0)
-    while expert.phase != "push":
-        obs, *_ = env.step(expert.act(obs))
-    for _ in range(15):
-        obs, *_ = env.step(expert.act(obs))
-    m = env.task.scene.measure()
-    axis = int(aim[0] == 0)
-    assert np.sign(m["offset"][axis]) == np.sign(aim[axis]) and 0.05 * MM < m["depth"] < 2 * MM, m  # on the slope
-    expert.touch, expert.touch_z = True, env.world.tcp_pose()[0][2] + m["depth"]
-    expert._start_feel(commanded_pose(env.world)[0][:2])
-    fixture = rot(yaw_quat(np.radians(config["fixture"]["yaw_deg"])))[:2, :2]
-    commands, success = [], False
-    for _ in range(40):
-        obs, _, terminated, _, info = env.step(expert.act(obs))
-        commands.append(fixture.T @ commanded_pose(env.world)[0][:2])
-        success = info["success"]
-        if terminated:
-            break
-    env.close()
-    held, stepped = np.array(commands[:FEEL_HOLD]), commands[FEEL_HOLD] - commands[0]
-    np.testing.assert_allclose(held, held[:1].repeat(FEEL_HOLD, 0), atol=1e-9)
-    assert -np.sign(aim[axis]) * stepped[axis] > FEEL_STEP / 2, stepped / MM  # toward the slots
-    assert success, f"not in after {len(commands)} steps, phase {expert.phase}"

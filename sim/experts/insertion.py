@@ -4,10 +4,8 @@ A careful teleoperator with a plug in hand: they see the socket only to a few mi
 exactly where the plug sits in the fingers, so they bring it over their best guess, lower it slowly until
 they feel it land on the socket face, then slide it around while pressing lightly (plug: straight slides
 back and forth across a disc, see Sweep; usb: a widening spiral); when it drops into the slots
-they push it home. Plug: a dip onto a socket's chamfer makes them stop and press in place, feel which way
-the slope pushes the hand, and step that way (see FEEL). A drop that does not go on (a blade caught on an edge)
-makes them feel around the spot (plug: first slide along the slots, where a caught blade end already is in x)
-or lift a little, and carry on.
+they push it home. A drop that does not go on (a blade caught on an edge) makes them feel around the spot
+(plug: first slide along the slots, where a caught blade end already is in x) or lift a little, and carry on.
 
 What it may know (sim/experts/common.py): the socket pose with a person's perception error, drawn once per
 episode; its own commanded hand pose; the pad's contact forces (with touch=True only). The spiral and the
@@ -32,7 +30,7 @@ TOUCH_LAG = 1.0 * MM  # or the hand held back this far behind a downward command
 # How to feel around, per task: N pressed, m/s along the path, N to push home; whether a catch on the face
 # (held back off the path) means lift; the most N the hand may be held back sideways before that counts as
 # a catch; how far below the face a dip starts the insertion, the face being the first touch (ride 0) or the
-# median of the last `ride` heights the hand slid at; whether a dip is felt out first (see FEEL).
+# median of the last `ride` heights the hand slid at.
 # A usb shell's 12 mm wide tip tilts into a port it half covers: dragged on at the plug's 8 N and 2 cm/s, or
 # pushed home at 12 N while tilted, it is forced into the port's rim (> 0.5 mm deep); a catch is a rim edge
 # hooking the sunk shell, so usb lifts clear of it (45/50 vs 43/50 with 5 N and pushing). Dragged on at a rim
@@ -48,9 +46,9 @@ TOUCH_LAG = 1.0 * MM  # or the hand held back this far behind a downward command
 # seed 0: seven catches 2-4 mm off in y before a lane passed over the slots). With it, plug seeds 0-24 need a
 # median 63 steps (85 without), all inserted.
 SEARCH = {"plug": dict(force=8.0, speed=0.02, push=12.0, lift_on_catch=False, drag=np.inf, dip=0.15 * MM, ride=0,
-                       path="sweep", groove=7 * MM, feel=True),
+                       path="sweep", groove=7 * MM),
           "usb": dict(force=3.0, speed=0.01, push=6.0, lift_on_catch=True, drag=3.5, dip=0.06 * MM, ride=5,
-                      path="spiral", groove=0.0, feel=False)}
+                      path="spiral", groove=0.0)}
 PITCH_PER_CLEARANCE = 1.4  # spiral pitch / clearance per side (1.8 let the noisy path miss holes)
 SEARCH_RADIUS = 10 * MM
 SWEEP_RADIUS = 8 * MM  # a sweep's disc: over two sigma of where the pins land (perception 2.5 mm, grip +-3 mm along x)
@@ -73,20 +71,6 @@ STALL_STEPS = 5  # control steps pushing without going deeper: a false drop
 SAME_SPOT = 0.5 * MM
 LIFT = 1 * MM  # lift this far off a false drop before searching on
 SKIP = 1.5 * MM  # and carry on this far along the path, past the false spot
-# FEEL: a plug dipped onto a chamfer (sim/tasks/plug.py) holds its command still and presses for FEEL_HOLD
-# steps: the slope pushes the compliant hand toward the slot, 0.2-1.0 mm in 14 of 14 held presses 0.6-2.2 mm
-# off along either axis (the hand minus its command pointed toward the hole in every one; commit 500c167,
-# not committed as a script). Then it steps its command FEEL_STEP beyond where the hand was pushed to, and
-# holds again, until the pins drop in. Pushing on with the command following the hand (as in the insert
-# phase) also drifts the right way, but a step at a time, with the pads never loaded: in such episodes the
-# skin did not say which way the hole is (38-45 %, `python -m sim.probe --task plug`), while a held press
-# loads them (88-93 %, `--held-press 60`). Holding still first shows the demos what a policy feels when it
-# stops on a slope, followed by the move that feeling calls for. A give under FEEL_MIN says no way, and
-# FEEL_TRIES steps without a drop give up: then the push and feel-around of the insert phase.
-FEEL_HOLD = 3
-FEEL_STEP = 0.5 * MM
-FEEL_MIN = 0.1 * MM
-FEEL_TRIES = 6
 ROT_STEP = np.radians(2.0)  # rad per control step when turning to the estimated yaw
 
 
@@ -131,7 +115,7 @@ class InsertionExpert(Expert):
         self.pitch = PITCH_PER_CLEARANCE * clearance_of(scene)
         style = SEARCH[self.env.task.name]
         self.search_force, self.search_speed, self.push_force = style["force"], style["speed"], style["push"]
-        self.lift_on_catch, self.sweep, self.feels = style["lift_on_catch"], style["path"] == "sweep", style["feel"]
+        self.lift_on_catch, self.sweep = style["lift_on_catch"], style["path"] == "sweep"
         self.drag_lead, self.dip, self.ride = style["drag"] / STIFFNESS_POS, style["dip"], style["ride"]
         self.groove = style["groove"] * np.array([-self.axis[1], self.axis[0]])  # along the slots, as seen
         self.baseline = self._shear()
@@ -185,8 +169,6 @@ class InsertionExpert(Expert):
             waypoint, speed = np.array([*tcp[:2], self.lift_to]), prm.contact_speed
             if tcp[2] >= self.lift_to - 0.3 * MM:
                 self.phase, self.caught = "search", 0
-        if self.phase == "feel":
-            waypoint, speed, press = self._feel_step(tcp, target)
         if self.phase == "insert":
             waypoint, speed, press = self._insert_step(tcp)
         if self.phase == "push":
@@ -252,30 +234,9 @@ class InsertionExpert(Expert):
             # feel around the spot too.
             away = (point - tcp[:2]) / max(np.linalg.norm(point - tcp[:2]), 1e-9)
             back = BACK_OFF * away if dipped and self.caught >= CAUGHT_STEPS else 0.0
-            if dipped and self.feels:
-                self._start_feel(tcp[:2] - back)
-                return self._feel_step(tcp, target)
             self._start_insert(tcp, -back, hooked=True)
             return self._insert_step(tcp)
         return np.array([*point, tcp[2]]), self.search_speed, self.search_force
-
-    def _start_feel(self, xy: np.ndarray) -> None:
-        self.phase, self.hold, self.held, self.tries = "feel", xy, 0, 0
-
-    def _feel_step(self, tcp, target):
-        """Press in place; after FEEL_HOLD steps, step beyond where the slope pushed the hand, or give up and push."""
-        if tcp[2] < self.touch_z - DROP:
-            self._start_insert(tcp, 0.0, hooked=False)
-            return self._insert_step(tcp)
-        self.held += 1
-        if self.held > FEEL_HOLD:
-            give = (tcp - target)[:2]  # the hand pushed off its command: what is felt
-            size = np.linalg.norm(give)
-            if size < FEEL_MIN or self.tries >= FEEL_TRIES:
-                self._start_insert(tcp, 0.0, hooked=True)
-                return self._insert_step(tcp)
-            self.hold, self.held, self.tries = tcp[:2] + give / size * FEEL_STEP, 0, self.tries + 1
-        return np.array([*self.hold, tcp[2]]), self.params.contact_speed, self.push_force
 
     def _start_insert(self, tcp, nudge, hooked: bool) -> None:
         self.phase, self.stall, self.best_z, self.hooked = "insert", 0, tcp[2], hooked

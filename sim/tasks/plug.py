@@ -8,10 +8,11 @@ Clearance 0.5 mm a side: the feasibility study (REFERENCE 4) found 18/20 with to
 
 Why the holes are chamfered, as a real receptacle's are: on a flat face a blade 1 mm off its slot feels the same
 as one 5 mm off, so nothing felt says which way to go and a policy can only learn the demos' average search, a
-slow drift (RESULTS, first section). On the 30 deg chamfer a blade up to 2.5 mm off rests on a slope that pushes
-it toward its slot: the push loads the pads differently for each direction (the skin reads it), moves the hand a
-little against the arm's stiffness (a person feels that give and follows it), and is too weak to slide the blade
-in against the arm's hold (a 12 N press held in place ends 0.25-0.3 mm nearer, still on the slope).
+slow drift (RESULTS.md, "Why the learned plug search stalls"). On the 30 deg chamfer a blade up to 2.5 mm off
+rests on a slope that pushes it toward its slot: the push loads the pads differently for each direction (the skin
+reads it), moves the hand a little against the arm's stiffness (a person feels that give and follows it), and is
+too weak to slide the blade in against the arm's hold (a 12 N press held in place ends 0.25-0.3 mm nearer, still
+on the slope).
 """
 from __future__ import annotations
 

@@ -25,7 +25,7 @@ hole is (the sign of the pins' offset from their holes, along each fixture axis)
 are pressed partly below the face, on a chamfer's slope or tipped into a hole's edge: what touch must tell a
 policy that vision has brought to within a few millimetres. The expert slides down a slope as it gives (its
 command follows the hand), which unloads the pads; --held-press N probes the state a policy that holds still
-ends in instead: N trials of the no-touch expert lowering the pins onto the face 0.8-2.2 mm off along one
+ends in instead: N trials of the no-touch expert lowering the pins onto the face 0.8-4.5 mm off along one
 fixture axis (up to 0.4 mm along the other) and pressing in place, 9 s from the start pose; which way the
 hole is along that axis, from the last step's mean skin reading (raw: a policy has no baseline) and from
 proprioception, scored leave-one-trial-out on the trials whose pins rest on a slope.
@@ -44,8 +44,8 @@ from sim.tasks.geom import MM, rot, yaw_quat
 
 PRESSED_N = 2.0  # N, mean pressing force (pressing_force) over a control step: pressed
 TOUCH_N = 0.5  # N, below this the object is free; between the two a light touch, left out
-DIPPED = (0.05 * MM, 2 * MM)  # m: pins pressed this far below the face are on a chamfer or tipped into a hole's edge
-PRESS_OFF, PRESS_ACROSS = (0.8 * MM, 2.2 * MM), 0.4 * MM  # a held press's aim off the holes, along and across its axis
+DIPPED = (0.05 * MM, 5 * MM)  # m: pins pressed this far below the face are on a chamfer or tipped into a hole's edge
+PRESS_OFF, PRESS_ACROSS = (0.8 * MM, 4.5 * MM), 0.4 * MM  # a held press's aim off the holes, along and across its axis
 PRESS_STEPS = 90  # 9 s from the start pose: over the aim, lowered, pressed in place for about 5 s
 HELD_OUT = 1 / 3  # this fraction of the episodes (the last ones) is the test set
 # BASELINE: the median of the readings of the second control step: not of the reset observation (the reset

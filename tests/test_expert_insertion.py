@@ -222,11 +222,12 @@ def test_usb_expert_inserts_where_dragging_on_forced_the_rim():
 
 def test_plug_search_keeps_its_direction_from_step_to_step():
     """What a policy can imitate: the first move along the fixture's x axis as the expert sees it, and about half
-    the search moves on within 25 deg of the last (seed 15: 53 %, the chamfers' catches turning the rest; seed 6
-    before the chamfers: 61 %, and the spiral's on it 11 %)."""
+    the search moves on within 25 deg of the last (seed 26: 71 %, the chamfers' catches turning the rest; seed 15
+    on the 2 mm chamfers: 53 %; seed 6 before the chamfers: 61 %, and the spiral's on it 11 %). The wide lead-ins
+    take most episodes in within a few search steps: seed 26 is one of the few that searches for a while."""
     env = make_env("plug", sensors=(), camera_hz=0)
-    obs, info = env.reset(config=env.task.sample_config(np.random.default_rng(15)), seed=15)
-    expert = make_expert(env, seed=15)
+    obs, info = env.reset(config=env.task.sample_config(np.random.default_rng(26)), seed=26)
+    expert = make_expert(env, seed=26)
     expert.reset(obs, info)
     moves, done = [], False
     while not done:
@@ -237,6 +238,6 @@ def test_plug_search_keeps_its_direction_from_step_to_step():
         done = terminated or truncated
     env.close()
     moves = np.array(moves)
-    assert len(moves) > 50, "seed 15 searches for a while"
+    assert len(moves) > 25, "seed 26 searches for a while"
     assert moves[0] @ expert.axis > np.cos(np.radians(35))
     assert np.mean(np.sum(moves[1:] * moves[:-1], axis=1) > np.cos(np.radians(25))) > 0.5

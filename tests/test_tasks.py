@@ -10,7 +10,7 @@ import pytest
 from sim.tasks import TASKS
 from sim.tasks.book import BOOK_DEPTH, BOOK_FRONT, RACK_FRONT, BookTask, tilt
 from sim.tasks.geom import MM, Box, chamfer_walls, compound_body, end_profile, grown, rect_minus_holes, rot
-from sim.tasks.plug import CHAMFER, CHAMFER_DROP, CLEARANCE
+from sim.tasks.plug import BLADE_CHAMFER, CHAMFER_SLOPE, CLEARANCE
 from sim.tasks.standin import FloatingGrip, physics, step
 from sim.tasks.tolerance import CAREFUL, SEAM_DRAGS, card_trial, centred_config, force_in, insertion_trial, \
     seam_drag
@@ -107,11 +107,11 @@ def test_book_rack_stands_still(variation, client):
 @pytest.mark.parametrize("name", ["plug", "usb"])
 def test_straight_push_needs_alignment(name):
     """Physics, not the check: aligned within the clearance a careful push inserts, 1 mm off it does not (the
-    tips stay on the face, or on the plug's chamfer)."""
+    tips stay on the face, or on the plug's chamfer, 4.5 mm deep at most)."""
     task = TASKS[name]()
     assert insertion_trial(task, (0.25 * MM, 0.0), **CAREFUL)["ok"]
     m = insertion_trial(task, (0.0, 1.0 * MM), **CAREFUL)
-    assert not m["ok"] and m["depth"] < 1.5 * MM
+    assert not m["ok"] and m["depth"] < 4.5 * MM
 
 
 def test_chamfer_walls_narrow_a_hole_from_its_grown_outline_to_its_own():
@@ -130,17 +130,18 @@ def test_chamfer_walls_narrow_a_hole_from_its_grown_outline_to_its_own():
         assert area > 0, "counter-clockwise seen from above, as the mesh's faces assume"
 
 
-def test_plug_chamfer_holds_a_pressed_blade_on_its_slope_nearer_its_slot():
-    """Pressed 1.5 mm off across its slot, a blade slides a little down the chamfer toward the slot and stops
-    on the slope at the height its geometry gives there; 3.5 mm off it stays on the flat face."""
+def test_plug_chamfer_holds_a_pressed_blade_on_its_slope():
+    """Pressed 1.5 mm off across its slot, a blade rests on the chamfer at the height its geometry gives there,
+    not in the slot (the slope's push does not beat the grip); beyond the lead-in's reach it stays on the flat face."""
     task = TASKS["plug"]()
     m = insertion_trial(task, (1.5 * MM, 0.0), **CAREFUL)
     off = m["offset"][0]
-    assert not m["ok"] and 0.5 * MM < off < 1.45 * MM
-    on_slope = CHAMFER_DROP * (1 - (off - CLEARANCE) / CHAMFER)  # the blade's outer edge on the slope
+    assert not m["ok"] and 0.5 * MM < off < 1.55 * MM
+    on_slope = CHAMFER_SLOPE * (BLADE_CHAMFER - (off - CLEARANCE))  # the blade's inner edge on the slope
     assert abs(m["depth"] - on_slope) < 0.1 * MM, (m["depth"] / MM, on_slope / MM)
-    m = insertion_trial(task, (3.5 * MM, 0.0), **CAREFUL)
-    assert abs(m["depth"]) < 0.05 * MM and abs(m["offset"][0] - 3.5 * MM) < 0.05 * MM
+    reach = BLADE_CHAMFER + CLEARANCE
+    m = insertion_trial(task, (reach + 0.5 * MM, 0.0), **CAREFUL)
+    assert abs(m["depth"]) < 0.05 * MM and abs(m["offset"][0] - reach - 0.5 * MM) < 0.05 * MM
 
 
 @pytest.mark.parametrize("name", ["plug", "usb"])

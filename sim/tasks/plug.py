@@ -8,11 +8,13 @@ Clearance 0.5 mm a side: the feasibility study (REFERENCE 4) found 18/20 with to
 
 Why the holes are chamfered, as a real receptacle's are: on a flat face a blade 1 mm off its slot feels the same
 as one 5 mm off, so nothing felt says which way to go and a policy can only learn the demos' average search, a
-slow drift (RESULTS.md, "Why the learned plug search stalls"). On the 30 deg chamfer a blade up to 2.5 mm off
-rests on a slope that pushes it toward its slot: the push loads the pads differently for each direction (the skin
-reads it), moves the hand a little against the arm's stiffness (a person feels that give and follows it), and is
-too weak to slide the blade in against the arm's hold (a 12 N press held in place ends 0.25-0.3 mm nearer, still
-on the slope).
+slow drift (RESULTS.md, "Why the learned plug search stalls"). On a chamfer a blade off its slot rests on a slope
+that pushes it toward the slot: the push loads the pads differently for each direction (the skin reads it), moves
+the hand a little against the arm's stiffness (a person feels that give and follows it), and is too weak to slide
+the blade in against a hold (a straight push 0.6-3 mm off stays on the slope). The blade slots' lead-ins reach
+5 mm off, as far as a vision estimate leaves the blades (RESULTS.md, "A wide lead-in"): 2 mm a side at 30 deg
+(commit 94552f0) reached 2.5 mm, where most policies never arrived. They are 45 deg: at 30 deg the push was too
+weak even to follow, and the expert stalled in a slot's corner, pressed on two slopes (46/50, median 90 steps).
 """
 from __future__ import annotations
 
@@ -31,8 +33,12 @@ GROUND_OFFSET = 12.0 * MM  # ground pin centre from the blade-pair centre, along
 SOCKET_PITCH = 40 * MM
 N_SOCKETS = 4
 TOP, DEPTH = 38 * MM, 20 * MM  # strip height; socket depth (blades 16 mm, so the plug face seats on the top)
-CHAMFER = 2.0 * MM  # each hole's top is this much wider a side, narrowing to the hole over CHAMFER_DROP
-CHAMFER_DROP = CHAMFER * float(np.tan(np.radians(30.0)))
+# Lead-ins: each hole's top is this much wider a side, narrowing to the hole down a 45 deg slope. The blade slots'
+# are as wide as the ridges to their neighbours allow (0.7 mm left between the two slots' rims, 0.3 mm to the
+# ground hole's); the ground hole keeps a narrow one.
+BLADE_CHAMFER, GROUND_CHAMFER = 4.5 * MM, 1.0 * MM
+CHAMFER_SLOPE = float(np.tan(np.radians(45.0)))  # drop per width
+CHAMFERS = (BLADE_CHAMFER, BLADE_CHAMFER, GROUND_CHAMFER)
 SEATED = 14 * MM  # blade tips this deep count as inserted (plug face within 2 mm of the strip)
 
 # body half extents (m), colour, blade-pair y offset from the pinch point, ground pin?
@@ -49,7 +55,8 @@ PLUGS = {
 
 
 def socket_holes(y: float) -> list[tuple]:
-    """Blade slots (-x, +x) and ground hole of the socket whose blade pair is centred at (0, y)."""
+    """Blade slots (-x, +x) and ground hole of the socket whose blade pair is centred at (0, y); their lead-ins
+    are CHAMFERS, in the same order."""
     wx, wy = BLADE[0] + 2 * CLEARANCE, BLADE[1] + 2 * CLEARANCE
     g = GROUND[0] + 2 * CLEARANCE
     return [centred_rect(-BLADE_PITCH / 2, y, wx, wy), centred_rect(BLADE_PITCH / 2, y, wx, wy),
@@ -57,13 +64,13 @@ def socket_holes(y: float) -> list[tuple]:
 
 
 def strip_boxes() -> list[Box]:
-    holes = [h for k in range(N_SOCKETS) for h in socket_holes(-k * SOCKET_PITCH)]
+    holes = [(h, w) for k in range(N_SOCKETS) for h, w in zip(socket_holes(-k * SOCKET_PITCH), CHAMFERS)]
     outer = (-28 * MM, 28 * MM, -(N_SOCKETS - 1) * SOCKET_PITCH - 30 * MM, 45 * MM)
     floor = box_between((outer[0], outer[2], 0.0), (outer[1], outer[3], TOP - DEPTH), DARK)
     switch = box_between((-8 * MM, 24 * MM, TOP), (8 * MM, 38 * MM, TOP + 5 * MM), RED)  # marks the first socket
-    plate = plate_with_holes(outer, [grown(h, CHAMFER) for h in holes], TOP - DEPTH, TOP, WHITE)
-    return [floor, switch] + plate + [w for h in holes for w in chamfer_walls(h, CHAMFER, CHAMFER_DROP, TOP - DEPTH,
-                                                                             TOP, WHITE)]
+    plate = plate_with_holes(outer, [grown(h, w) for h, w in holes], TOP - DEPTH, TOP, WHITE)
+    return [floor, switch] + plate + [wall for h, w in holes
+                                      for wall in chamfer_walls(h, w, w * CHAMFER_SLOPE, TOP - DEPTH, TOP, WHITE)]
 
 
 def plug_boxes(variation):

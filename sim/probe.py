@@ -41,11 +41,15 @@ from schema import SKIN_CHIPS, TASKS
 from sim.env import make_env
 from sim.experts import make_expert
 from sim.tasks.geom import MM, rot, yaw_quat
+from sim.tasks.plug import BLADE_CHAMFER, CHAMFER_SLOPE
 
 PRESSED_N = 2.0  # N, mean pressing force (pressing_force) over a control step: pressed
 TOUCH_N = 0.5  # N, below this the object is free; between the two a light touch, left out
-DIPPED = (0.05 * MM, 5 * MM)  # m: pins pressed this far below the face are on a chamfer or tipped into a hole's edge
-PRESS_OFF, PRESS_ACROSS = (0.8 * MM, 4.5 * MM), 0.4 * MM  # a held press's aim off the holes, along and across its axis
+# m: pins pressed this far below the face are on a chamfer (the plug's slope drops BLADE_CHAMFER * CHAMFER_SLOPE)
+# or tipped into a hole's edge
+DIPPED = (0.05 * MM, BLADE_CHAMFER * CHAMFER_SLOPE + 0.5 * MM)
+# a held press's aim off the holes, out to the plug's lead-in, and across its axis
+PRESS_OFF, PRESS_ACROSS = (0.8 * MM, BLADE_CHAMFER), 0.4 * MM
 PRESS_STEPS = 90  # 9 s from the start pose: over the aim, lowered, pressed in place for about 5 s
 HELD_OUT = 1 / 3  # this fraction of the episodes (the last ones) is the test set
 # BASELINE: the median of the readings of the second control step: not of the reset observation (the reset

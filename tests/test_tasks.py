@@ -107,11 +107,11 @@ def test_book_rack_stands_still(variation, client):
 @pytest.mark.parametrize("name", ["plug", "usb"])
 def test_straight_push_needs_alignment(name):
     """Physics, not the check: aligned within the clearance a careful push inserts, 1 mm off it does not (the
-    tips stay on the face, or on the plug's chamfer, 4.5 mm deep at most)."""
+    tips stay on the face, or on the plug's chamfer, above the foot of its slope)."""
     task = TASKS[name]()
     assert insertion_trial(task, (0.25 * MM, 0.0), **CAREFUL)["ok"]
     m = insertion_trial(task, (0.0, 1.0 * MM), **CAREFUL)
-    assert not m["ok"] and m["depth"] < 4.5 * MM
+    assert not m["ok"] and m["depth"] < (BLADE_CHAMFER * CHAMFER_SLOPE if name == "plug" else 1.5 * MM)
 
 
 def test_chamfer_walls_narrow_a_hole_from_its_grown_outline_to_its_own():

@@ -40,8 +40,8 @@ import pybullet as p
 from schema import SKIN_CHIPS, TASKS
 from sim.env import make_env
 from sim.experts import make_expert
-from sim.tasks.geom import MM, rot, yaw_quat
-from sim.tasks.plug import BLADE_CHAMFER, CHAMFER_SLOPE
+from sim.tasks.geom import CHAMFER_SLOPE, MM, rot, yaw_quat
+from sim.tasks.plug import BLADE_CHAMFER
 
 PRESSED_N = 2.0  # N, mean pressing force (pressing_force) over a control step: pressed
 TOUCH_N = 0.5  # N, below this the object is free; between the two a light touch, left out

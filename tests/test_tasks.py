@@ -9,8 +9,11 @@ import pytest
 
 from sim.tasks import TASKS
 from sim.tasks.book import BOOK_DEPTH, BOOK_FRONT, RACK_FRONT, BookTask, tilt
-from sim.tasks.geom import MM, Box, chamfer_walls, compound_body, end_profile, grown, rect_minus_holes, rot
-from sim.tasks.plug import BLADE_CHAMFER, CHAMFER_SLOPE, CLEARANCE
+from sim.tasks.geom import CHAMFER_SLOPE, MM, Box, chamfer_walls, compound_body, end_profile, grown, rect_minus_holes, rot
+from sim.tasks.plug import BLADE_CHAMFER, CLEARANCE
+from sim.tasks.usb import PORT_CHAMFER
+
+CHAMFERS = {"plug": BLADE_CHAMFER, "usb": PORT_CHAMFER}  # the lead-in a side of the hole a pin is pushed into
 from sim.tasks.standin import FloatingGrip, physics, step
 from sim.tasks.tolerance import CAREFUL, SEAM_DRAGS, card_trial, centred_config, force_in, insertion_trial, \
     seam_drag
@@ -107,11 +110,11 @@ def test_book_rack_stands_still(variation, client):
 @pytest.mark.parametrize("name", ["plug", "usb"])
 def test_straight_push_needs_alignment(name):
     """Physics, not the check: aligned within the clearance a careful push inserts, 1 mm off it does not (the
-    tips stay on the face, or on the plug's chamfer, above the foot of its slope)."""
+    tips stay on the chamfer, above the foot of its slope)."""
     task = TASKS[name]()
     assert insertion_trial(task, (0.25 * MM, 0.0), **CAREFUL)["ok"]
     m = insertion_trial(task, (0.0, 1.0 * MM), **CAREFUL)
-    assert not m["ok"] and m["depth"] < (BLADE_CHAMFER * CHAMFER_SLOPE if name == "plug" else 1.5 * MM)
+    assert not m["ok"] and m["depth"] < CHAMFERS[name] * CHAMFER_SLOPE
 
 
 def test_chamfer_walls_narrow_a_hole_from_its_grown_outline_to_its_own():
@@ -130,18 +133,20 @@ def test_chamfer_walls_narrow_a_hole_from_its_grown_outline_to_its_own():
         assert area > 0, "counter-clockwise seen from above, as the mesh's faces assume"
 
 
-def test_plug_chamfer_holds_a_pressed_blade_on_its_slope():
-    """Pressed 1.5 mm off across its slot, a blade rests on the chamfer at the height its geometry gives there,
-    not in the slot (the slope's push does not beat the grip); beyond the lead-in's reach it stays on the flat face."""
-    task = TASKS["plug"]()
+@pytest.mark.parametrize("name", ["plug", "usb"])
+def test_chamfer_holds_a_pressed_pin_on_its_slope(name):
+    """Pressed 1.5 mm off across its hole, a blade (the usb shell) rests on the chamfer at the height its geometry
+    gives there, not in the hole (the slope's push does not beat the grip); beyond the lead-in's reach it stays on
+    the flat face."""
+    task, chamfer = TASKS[name](), CHAMFERS[name]
     m = insertion_trial(task, (1.5 * MM, 0.0), **CAREFUL)
     off = m["offset"][0]
     assert not m["ok"] and 0.5 * MM < off < 1.55 * MM
-    on_slope = CHAMFER_SLOPE * (BLADE_CHAMFER - (off - CLEARANCE))  # the blade's inner edge on the slope
+    on_slope = CHAMFER_SLOPE * (chamfer - (off - CLEARANCE))  # the pin's inner edge on the slope
     assert abs(m["depth"] - on_slope) < 0.1 * MM, (m["depth"] / MM, on_slope / MM)
-    reach = BLADE_CHAMFER + CLEARANCE
+    reach = chamfer + CLEARANCE
     m = insertion_trial(task, (reach + 0.5 * MM, 0.0), **CAREFUL)
-    assert abs(m["depth"]) < 0.05 * MM and abs(m["offset"][0] - reach - 0.5 * MM) < 0.05 * MM
+    assert abs(m["depth"]) < 0.1 * MM and abs(m["offset"][0] - reach - 0.5 * MM) < 0.05 * MM  # usb: round ends
 
 
 @pytest.mark.parametrize("name", ["plug", "usb"])

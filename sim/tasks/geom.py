@@ -10,7 +10,7 @@ box-box test, which separates along the axis of least overlap, pushes it back ou
 drags across the plug strip stalled). A bottom whose ends curve up meets the seam's edge on a slope of a few
 degrees instead; that pin's end is a convex hull, so it and the fixture it meets get a thin margin.
 
-A chamfered hole (plug) is the same gap between boxes, grown at the top, with four sloped convex blocks (Hexa)
+A chamfered hole (the plug's slots, the usb ports) is the same gap between boxes, grown at the top, with four sloped convex blocks (Hexa)
 around it that narrow it back to its size: convex hulls too, so that fixture gets the thin margin as well.
 """
 from __future__ import annotations
@@ -293,6 +293,11 @@ def plate_with_holes(outer, holes, z0, z1, rgba, runs_along: str = "x") -> list[
     swap = lambda r: (r[2], r[3], r[0], r[1])  # noqa: E731
     return [box_between((a, c, z0), (b, d, z1), rgba)
             for c, d, a, b in rect_minus_holes(swap(outer), [swap(h) for h in holes])]
+
+
+# A lead-in's slope, drop per width. 45 deg: at 30 deg the plug strip's slope pushed a pressed blade too weakly
+# even to follow, and the expert stalled in a slot's corner, pressed on two slopes (RESULTS.md, "A wide lead-in").
+CHAMFER_SLOPE = float(np.tan(np.radians(45.0)))
 
 
 def chamfer_walls(hole, width: float, drop: float, z0: float, z1: float, rgba) -> list[Hexa]:

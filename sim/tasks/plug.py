@@ -18,10 +18,8 @@ weak even to follow, and the expert stalled in a slot's corner, pressed on two s
 """
 from __future__ import annotations
 
-import numpy as np
-
-from sim.tasks.geom import BLACK, DARK, METAL, MM, RED, ROUND_END, WHITE, Box, box_between, centred_rect, \
-    chamfer_walls, grown, plate_with_holes
+from sim.tasks.geom import BLACK, CHAMFER_SLOPE, DARK, METAL, MM, RED, ROUND_END, WHITE, Box, box_between, \
+    centred_rect, chamfer_walls, grown, plate_with_holes
 from sim.tasks.held import HeldObjectTask, spawn_insertion
 
 CLEARANCE = 0.5 * MM  # per side
@@ -37,7 +35,6 @@ TOP, DEPTH = 38 * MM, 20 * MM  # strip height; socket depth (blades 16 mm, so th
 # are as wide as the ridges to their neighbours allow (0.7 mm left between the two slots' rims, 0.3 mm to the
 # ground hole's); the ground hole keeps a narrow one.
 BLADE_CHAMFER, GROUND_CHAMFER = 4.5 * MM, 1.0 * MM
-CHAMFER_SLOPE = float(np.tan(np.radians(45.0)))  # drop per width
 CHAMFERS = (BLADE_CHAMFER, BLADE_CHAMFER, GROUND_CHAMFER)
 SEATED = 14 * MM  # blade tips this deep count as inserted (plug face within 2 mm of the strip)
 

@@ -4,16 +4,22 @@ Hub frame: origin on the table under the target port's centre; four ports in a r
 openings facing up. Stick frame: origin at the pinch point (body centre), z up, connector pointing down,
 its 12 mm width along x, pinched across its thickness (y). The connector is a solid 12 x 4.5 x 12 mm shell in
 collision (thick enough not to be pushed through walls); ports clear it by 0.5 mm a side, like the plug.
+
+Every port has a lead-in, for the plug strip's reason (sim/tasks/plug.py): on a flat face nothing felt says which
+way the port is; on a slope the push toward it loads the pads differently for each direction. 4.5 mm a side at
+the plug's 45 deg, the reach a vision estimate leaves the plug's blades; 5.5 mm of face stays between neighbours.
 """
 from __future__ import annotations
 
-from sim.tasks.geom import BLACK, DARK, METAL, MM, ROUND_END, Box, box_between, centred_rect, plate_with_holes
+from sim.tasks.geom import BLACK, CHAMFER_SLOPE, DARK, METAL, MM, ROUND_END, Box, box_between, centred_rect, \
+    chamfer_walls, grown, plate_with_holes
 from sim.tasks.held import HeldObjectTask, spawn_insertion
 
 CLEARANCE = 0.5 * MM
 SHELL = (12.0 * MM, 4.5 * MM, 12.0 * MM)  # width (x), thickness (y), length (z)
 PORT_Y = (40 * MM, 20 * MM, 0.0, -20 * MM)  # the target is the third from the +y end
 TOP, DEPTH = 24 * MM, 14 * MM
+PORT_CHAMFER = 4.5 * MM
 SEATED = 10 * MM  # shell tip this deep counts as inserted (12 mm shell, body face within 2 mm of the hub)
 BLUE = (0.1, 0.3, 0.8, 1.0)
 ORANGE = (0.95, 0.45, 0.05, 1.0)
@@ -46,8 +52,10 @@ def hub_boxes() -> list[Box]:
     floor = box_between((outer[0], outer[2], 0.0), (outer[1], outer[3], TOP - DEPTH), BLACK)
     led = box_between((11 * MM, -2 * MM, TOP), (15 * MM, 2 * MM, TOP + 0.5 * MM), GREEN, collide=False)
     lead = box_between((-3 * MM, 52 * MM, 2 * MM), (3 * MM, 120 * MM, 8 * MM), BLACK, collide=False)
-    plate = plate_with_holes(outer, [port_hole(y) for y in PORT_Y], TOP - DEPTH, TOP, DARK, runs_along="y")
-    return [floor, led, lead] + plate
+    holes = [port_hole(y) for y in PORT_Y]
+    plate = plate_with_holes(outer, [grown(h, PORT_CHAMFER) for h in holes], TOP - DEPTH, TOP, DARK, runs_along="y")
+    return [floor, led, lead] + plate + [wall for h in holes for wall in chamfer_walls(
+        h, PORT_CHAMFER, PORT_CHAMFER * CHAMFER_SLOPE, TOP - DEPTH, TOP, DARK)]
 
 
 def stick_boxes(variation):

@@ -241,3 +241,20 @@ def test_plug_search_keeps_its_direction_from_step_to_step():
     assert len(moves) > 25, "seed 26 searches for a while"
     assert moves[0] @ expert.axis > np.cos(np.radians(35))
     assert np.mean(np.sum(moves[1:] * moves[:-1], axis=1) > np.cos(np.radians(25))) > 0.5
+
+
+def test_usb_shell_pressed_on_a_lead_in_rests_on_its_slope():
+    """Seed 6's no-touch expert lands the shell 3 mm off its port, on the lead-in's slope, and presses there.
+    Pinched between the arm's heavy fingers, a 10 g shell sank 0.52 mm into the slope (the check calls that
+    forced); the stick's solver mass keeps it on the surface."""
+    env = make_env("usb", sensors=(), camera_hz=0)
+    obs, info = env.reset(config=env.task.sample_config(np.random.default_rng(6)), seed=6)
+    expert = make_expert(env, seed=6, touch=False)
+    expert.reset(obs, info)
+    for _ in range(120):
+        obs, _, term, trunc, _ = env.step(expert.act(obs))
+        if term or trunc:
+            break
+    assert env.task.scene.max_pen < 0.2 * MM, env.task.scene.max_pen / MM
+    assert env.task.scene.status() == (False, None) and env.task.scene.measure()["depth"] > 1 * MM  # on the slope
+    env.close()

@@ -33,7 +33,9 @@ STICKS = {
               box_between((2 * MM, -2 * MM, 26 * MM), (90 * MM, 2 * MM, 30 * MM), BLACK, collide=False)],
     "stick2": [Box((11 * MM, 5 * MM, 28 * MM), rgba=ORANGE)],
 }
-MASS = {None: 0.010, "cable": 0.015, "stick2": 0.015}
+# kg. Heavier than a real stick (10 g) for the solver: pinched between the arm's heavy fingers and pressed on a
+# lead-in's slope, a 10 g shell sank 0.52 mm into it (forced, by the check), 20 g 0.23 mm, 50 g (the plug's) 0.08.
+MASS = {None: 0.050, "cable": 0.060, "stick2": 0.060}
 
 
 def port_hole(y: float) -> tuple:

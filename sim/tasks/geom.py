@@ -10,8 +10,9 @@ box-box test, which separates along the axis of least overlap, pushes it back ou
 drags across the plug strip stalled). A bottom whose ends curve up meets the seam's edge on a slope of a few
 degrees instead; that pin's end is a convex hull, so it and the fixture it meets get a thin margin.
 
-A chamfered hole (the plug's slots, the usb ports) is the same gap between boxes, grown at the top, with four sloped convex blocks (Hexa)
-around it that narrow it back to its size: convex hulls too, so that fixture gets the thin margin as well.
+A chamfered hole (the plug's slots, the usb ports) is the same gap between boxes, grown at the top, with four
+sloped convex blocks (Hexa) around it that narrow it back to its size: convex hulls too, so that fixture gets the
+thin margin as well.
 """
 from __future__ import annotations
 

@@ -9,7 +9,8 @@ import pytest
 
 from sim.tasks import TASKS
 from sim.tasks.book import BOOK_DEPTH, BOOK_FRONT, RACK_FRONT, BookTask, tilt
-from sim.tasks.geom import CHAMFER_SLOPE, MM, Box, chamfer_walls, compound_body, end_profile, grown, rect_minus_holes, rot
+from sim.tasks.geom import CHAMFER_SLOPE, MM, Box, chamfer_walls, compound_body, end_profile, grown, rect_minus_holes, \
+    rot
 from sim.tasks.plug import BLADE_CHAMFER, CLEARANCE
 from sim.tasks.usb import PORT_CHAMFER
 

@@ -9,8 +9,8 @@ import pytest
 
 from sim.tasks import TASKS
 from sim.tasks.book import BOOK_DEPTH, BOOK_FRONT, RACK_FRONT, BookTask, tilt
-from sim.tasks.geom import CHAMFER_SLOPE, MM, Box, chamfer_walls, compound_body, end_profile, grown, rect_minus_holes, \
-    rot
+from sim.tasks.geom import CHAMFER_SLOPE, MM, ROUND_END, ROUND_RADIUS, Box, chamfer_walls, compound_body, end_profile, \
+    grown, rect_minus_holes, rot
 from sim.tasks.plug import BLADE_CHAMFER, CLEARANCE
 from sim.tasks.usb import PORT_CHAMFER
 
@@ -143,7 +143,10 @@ def test_chamfer_holds_a_pressed_pin_on_its_slope(name):
     m = insertion_trial(task, (1.5 * MM, 0.0), **CAREFUL)
     off = m["offset"][0]
     assert not m["ok"] and 0.5 * MM < off < 1.55 * MM
-    on_slope = CHAMFER_SLOPE * (chamfer - (off - CLEARANCE))  # the pin's inner edge on the slope
+    # the pin's inner edge on the slope; the usb shell's x-ends are ground round, so it meets the slope at the top
+    # of its end's curve, that much above its bottom
+    end_rise = ROUND_END ** 2 / (2 * ROUND_RADIUS) if name == "usb" else 0.0
+    on_slope = CHAMFER_SLOPE * (chamfer - (off - CLEARANCE)) + end_rise
     assert abs(m["depth"] - on_slope) < 0.1 * MM, (m["depth"] / MM, on_slope / MM)
     reach = chamfer + CLEARANCE
     m = insertion_trial(task, (reach + 0.5 * MM, 0.0), **CAREFUL)

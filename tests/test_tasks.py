@@ -13,11 +13,11 @@ from sim.tasks.geom import CHAMFER_SLOPE, MM, ROUND_END, ROUND_RADIUS, Box, cham
     grown, rect_minus_holes, rot
 from sim.tasks.plug import BLADE_CHAMFER, CLEARANCE
 from sim.tasks.usb import PORT_CHAMFER
-
-CHAMFERS = {"plug": BLADE_CHAMFER, "usb": PORT_CHAMFER}  # the lead-in a side of the hole a pin is pushed into
 from sim.tasks.standin import FloatingGrip, physics, step
 from sim.tasks.tolerance import CAREFUL, SEAM_DRAGS, card_trial, centred_config, force_in, insertion_trial, \
     seam_drag
+
+CHAMFERS = {"plug": BLADE_CHAMFER, "usb": PORT_CHAMFER}  # the lead-in a side of the hole a pin is pushed into
 
 HELD = ("plug", "usb", "card")
 
@@ -150,7 +150,8 @@ def test_chamfer_holds_a_pressed_pin_on_its_slope(name):
     assert abs(m["depth"] - on_slope) < 0.1 * MM, (m["depth"] / MM, on_slope / MM)
     reach = chamfer + CLEARANCE
     m = insertion_trial(task, (reach + 0.5 * MM, 0.0), **CAREFUL)
-    assert abs(m["depth"]) < 0.1 * MM and abs(m["offset"][0] - reach - 0.5 * MM) < 0.05 * MM  # usb: round ends
+    face = 0.1 * MM if name == "usb" else 0.05 * MM  # the usb shell's round end, resting by the rim, dips 0.05 mm
+    assert abs(m["depth"]) < face and abs(m["offset"][0] - reach - 0.5 * MM) < 0.05 * MM
 
 
 @pytest.mark.parametrize("name", ["plug", "usb"])

@@ -37,19 +37,16 @@ import argparse
 import numpy as np
 import pybullet as p
 
-from schema import SKIN_CHIPS, TASKS
+from schema import SKIN_CHIPS
 from sim.env import make_env
 from sim.experts import make_expert
+from sim.tasks import TASKS
 from sim.tasks.geom import CHAMFER_SLOPE, MM, rot, yaw_quat
-from sim.tasks.plug import BLADE_CHAMFER
 
 PRESSED_N = 2.0  # N, mean pressing force (pressing_force) over a control step: pressed
 TOUCH_N = 0.5  # N, below this the object is free; between the two a light touch, left out
-# m: pins pressed this far below the face are on a chamfer (the plug's slope drops BLADE_CHAMFER * CHAMFER_SLOPE)
-# or tipped into a hole's edge
-DIPPED = (0.05 * MM, BLADE_CHAMFER * CHAMFER_SLOPE + 0.5 * MM)
-# a held press's aim off the holes, out to the plug's lead-in, and across its axis
-PRESS_OFF, PRESS_ACROSS = (0.8 * MM, BLADE_CHAMFER), 0.4 * MM
+# m: a held press's aim off the holes, from PRESS_MIN out to the task's lead-in, and across its axis
+PRESS_MIN, PRESS_ACROSS = 0.8 * MM, 0.4 * MM
 PRESS_STEPS = 90  # 9 s from the start pose: over the aim, lowered, pressed in place for about 5 s
 HELD_OUT = 1 / 3  # this fraction of the episodes (the last ones) is the test set
 # BASELINE: the median of the readings of the second control step: not of the reset observation (the reset
@@ -58,6 +55,12 @@ HELD_OUT = 1 / 3  # this fraction of the episodes (the last ones) is the test se
 # same grasp reads ~285 uT (two copies) or ~425 uT (three) away from the reset reading), and not of the first
 # step: the grasp settles while the arm starts to move, by 5-15 uT in most episodes but by 535 uT in one (usb,
 # seed 3007), and then reads steady through the free approach.
+
+
+def dipped(task: str) -> tuple[float, float]:
+    """m: pins pressed this deep below the face (plug, usb) are on a lead-in's slope (it drops lead_in *
+    CHAMFER_SLOPE) or tipped into a hole's edge."""
+    return 0.05 * MM, TASKS[task].lead_in * CHAMFER_SLOPE + 0.5 * MM
 
 
 def pressing_force(world, task) -> float:
@@ -152,7 +155,7 @@ def held_press(task: str, trials: int, seed: int) -> dict:
         config = env.task.sample_config(rng)
         axis = i % 2
         aim = np.zeros(2)
-        aim[axis] = rng.choice([-1.0, 1.0]) * rng.uniform(*PRESS_OFF)
+        aim[axis] = rng.choice([-1.0, 1.0]) * rng.uniform(PRESS_MIN, env.task.lead_in)
         aim[1 - axis] = rng.uniform(-PRESS_ACROSS, PRESS_ACROSS)
         obs, expert = aimed_press(env, config, aim, seed + i)
         for _ in range(PRESS_STEPS):
@@ -207,14 +210,15 @@ def probe(train: list[dict], test: list[dict], feature: str, label) -> float:
 
 
 def held_press_report(task: str, trials: int, seed: int) -> int:
-    if task not in ("plug", "usb"):
-        raise SystemExit(f"--held-press needs an insertion task (plug or usb), got {task!r}")
+    leads = [name for name, t in TASKS.items() if hasattr(t, "lead_in")]
+    if task not in leads:
+        raise SystemExit(f"--held-press needs a task whose holes have lead-ins ({', '.join(leads)}), got {task!r}")
     if trials < 8:
         raise SystemExit(f"--held-press must be >= 8 (four or more trials per axis), got {trials}")
-    r = held_press(task, trials, seed)
-    went_in, on_face = r["depth"] > DIPPED[1], r["depth"] < DIPPED[0]
+    r, band = held_press(task, trials, seed), dipped(task)
+    went_in, on_face = r["depth"] > band[1], r["depth"] < band[0]
     print(f"{trials} held presses: {went_in.sum()} went in, {on_face.sum()} rest on the face, "
-          f"{trials - went_in.sum() - on_face.sum()} between ({DIPPED[0] / MM:.2f}-{DIPPED[1] / MM:.0f} mm down)")
+          f"{trials - went_in.sum() - on_face.sum()} between ({band[0] / MM:.2f}-{band[1] / MM:.0f} mm down)")
     for axis, name in enumerate("xy"):
         sel = (r["axis"] == axis) & ~went_in & ~on_face
         y = r["offset"][sel, axis] < 0
@@ -259,15 +263,17 @@ def main(argv=None) -> int:
         print(f"phase {phase:9s} vs rest: skin {fmt(probe(train, test, 'skin', is_phase))}, "
               f"proprio {fmt(probe(train, test, 'proprio', is_phase))}")
 
-    def dipped(e):
-        return labels(e["force"])[0] & (e["depth"] > DIPPED[0]) & (e["depth"] < DIPPED[1])
+    band = dipped(args.task) if hasattr(TASKS[args.task], "lead_in") else (np.inf, -np.inf)  # card, book: none
 
-    n_dipped = sum(int(dipped(e).sum()) for e in test)
+    def on_slope(e):
+        return labels(e["force"])[0] & (e["depth"] > band[0]) & (e["depth"] < band[1])
+
+    n_dipped = sum(int(on_slope(e).sum()) for e in test)
     for axis, name in enumerate("xy" if n_dipped else ""):
         def hole_ahead(e, a=axis):
-            return e["offset"][:, a] < 0, dipped(e)
-        print(f"which way the hole is along the fixture's {name}, pins pressed {DIPPED[0] / MM:.2f}-"
-              f"{DIPPED[1] / MM:.0f} mm below the face ({n_dipped} test steps): skin "
+            return e["offset"][:, a] < 0, on_slope(e)
+        print(f"which way the hole is along the fixture's {name}, pins pressed {band[0] / MM:.2f}-"
+              f"{band[1] / MM:.0f} mm below the face ({n_dipped} test steps): skin "
               f"{fmt(probe(train, test, 'skin', hole_ahead))}, "
               f"proprio {fmt(probe(train, test, 'proprio', hole_ahead))}")
     change = np.concatenate([e["change"] for e in eps])

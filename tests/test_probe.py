@@ -2,7 +2,8 @@ import numpy as np
 import pytest
 
 from schema import SKIN_DIM
-from sim.probe import DIPPED, PRESS_OFF, held_press, labels, leave_one_out, main, probe, record, skin_features
+from sim.probe import dipped, held_press, labels, leave_one_out, main, probe, record, skin_features
+from sim.tasks.plug import PlugTask
 
 
 def test_labels_leave_light_touches_out():
@@ -66,9 +67,10 @@ def test_held_press_rests_the_blades_on_the_chamfer_off_their_aim_axis():
     side they were aimed at (a press held in place slides them in a little, not home)."""
     r = held_press("plug", trials=2, seed=1000)
     assert r["skin"].shape == (2, SKIN_DIM) and r["offset"].shape == (2, 2) and list(r["axis"]) == [0, 1]
+    band = dipped("plug")
     for i, axis in enumerate(r["axis"]):
-        assert DIPPED[0] < r["depth"][i] < DIPPED[1], r["depth"][i]
-        assert 0.5e-3 < abs(r["offset"][i, axis]) < PRESS_OFF[1] + 0.5e-3
+        assert band[0] < r["depth"][i] < band[1], r["depth"][i]
+        assert 0.5e-3 < abs(r["offset"][i, axis]) < PlugTask.lead_in + 0.5e-3
 
 
 def test_leave_one_out_scores_a_separable_direction_perfectly_and_noise_near_chance():
@@ -79,8 +81,8 @@ def test_leave_one_out_scores_a_separable_direction_perfectly_and_noise_near_cha
     assert 0.2 < leave_one_out(rng.normal(size=(40, 3)), y) < 0.8
 
 
-def test_cli_held_press_needs_an_insertion_task_and_enough_trials():
-    with pytest.raises(SystemExit, match="insertion task"):
+def test_cli_held_press_needs_a_task_with_lead_ins_and_enough_trials():
+    with pytest.raises(SystemExit, match="lead-ins \(plug, usb\)"):
         main(["--task", "card", "--held-press", "10"])
     with pytest.raises(SystemExit, match="--held-press must be >= 8"):
         main(["--task", "plug", "--held-press", "3"])

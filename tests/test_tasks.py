@@ -11,13 +11,11 @@ from sim.tasks import TASKS
 from sim.tasks.book import BOOK_DEPTH, BOOK_FRONT, RACK_FRONT, BookTask, tilt
 from sim.tasks.geom import CHAMFER_SLOPE, MM, ROUND_END, ROUND_RADIUS, Box, chamfer_walls, compound_body, end_profile, \
     grown, rect_minus_holes, rot
-from sim.tasks.plug import BLADE_CHAMFER, CLEARANCE
-from sim.tasks.usb import PORT_CHAMFER
+from sim.tasks.plug import CLEARANCE
 from sim.tasks.standin import FloatingGrip, physics, step
 from sim.tasks.tolerance import CAREFUL, SEAM_DRAGS, card_trial, centred_config, force_in, insertion_trial, \
     seam_drag
 
-CHAMFERS = {"plug": BLADE_CHAMFER, "usb": PORT_CHAMFER}  # the lead-in a side of the hole a pin is pushed into
 
 HELD = ("plug", "usb", "card")
 
@@ -115,7 +113,7 @@ def test_straight_push_needs_alignment(name):
     task = TASKS[name]()
     assert insertion_trial(task, (0.25 * MM, 0.0), **CAREFUL)["ok"]
     m = insertion_trial(task, (0.0, 1.0 * MM), **CAREFUL)
-    assert not m["ok"] and m["depth"] < CHAMFERS[name] * CHAMFER_SLOPE
+    assert not m["ok"] and m["depth"] < TASKS[name].lead_in * CHAMFER_SLOPE
 
 
 def test_chamfer_walls_narrow_a_hole_from_its_grown_outline_to_its_own():
@@ -139,7 +137,7 @@ def test_chamfer_holds_a_pressed_pin_on_its_slope(name):
     """Pressed 1.5 mm off across its hole, a blade (the usb shell) rests on the chamfer at the height its geometry
     gives there, not in the hole (the slope's push does not beat the grip); beyond the lead-in's reach it stays on
     the flat face."""
-    task, chamfer = TASKS[name](), CHAMFERS[name]
+    task, chamfer = TASKS[name](), TASKS[name].lead_in
     m = insertion_trial(task, (1.5 * MM, 0.0), **CAREFUL)
     off = m["offset"][0]
     assert not m["ok"] and 0.5 * MM < off < 1.55 * MM

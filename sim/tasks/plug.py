@@ -92,6 +92,7 @@ class PlugTask(HeldObjectTask):
     grid_y = (-0.10, 0.10)  # 20 cm
     start_pos = (0.45, 0.0, 0.16)
     grip_force = 30.0
+    lead_in = BLADE_CHAMFER  # the slope a pressed pin off its slot meets, this far out (plus the clearance)
     held_out = (
         (0.4268, -0.0838, 0.0, -2.9, -2.1, -0.3),
         (0.4294, -0.0428, 0.0, -1.5, 0.5, -0.5),

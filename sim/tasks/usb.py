@@ -77,6 +77,7 @@ class UsbTask(HeldObjectTask):
     grid_y = (-0.10, 0.10)  # 20 cm
     start_pos = (0.45, 0.0, 0.16)
     grip_force = 25.0
+    lead_in = PORT_CHAMFER  # the slope a pressed shell off its port meets, this far out (plus the clearance)
     held_out = (
         (0.4145, -0.0726, 0.0, 2.3, -0.5, 0.6),
         (0.4336, -0.0513, 0.0, -0.3, -0.4, 0.5),

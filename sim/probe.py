@@ -5,8 +5,9 @@ numpy (features standardised on the fit episodes), on the first episodes; it pri
 the last ones (held out by episode), once on the skin and once on proprioception alone (the proprio vector).
 
 Labels, per 10 Hz control step, from ground truth: the held object's contact normal force with anything but
-the robot (book: the hand's force on the target book, see pressing_force), AVERAGED over the step's physics steps (one physics step's force chatters: a card sliding in its
-slot reads 0, 3, 0, 3 N on successive steps while it rubs the wall all along):
+the robot (book: the hand's force on the target book, see pressing_force), AVERAGED over the step's physics
+steps (one physics step's force chatters: a card sliding in its slot reads 0, 3, 0, 3 N on successive steps
+while it rubs the wall all along):
   - 'pressed': mean force > PRESSED_N;
   - 'free': mean force < TOUCH_N (at most a brushing touch);
   - in between: a light touch, neither free nor pressed; left out of fitting and scoring (the count is

@@ -15,7 +15,8 @@ face_command_mm: the median distance of the pins from their holes' centres while
 they slid there, and the median sideways move the policy commanded a step there (a search that commands
 less than friction lets through stalls), i.e. where the policy searched and how much; book instead:
 tilt_deg and out_mm, the target book's largest tilt and how far its back came out of the rack) and the
-aggregate (successes out of the episodes run, seeds, skin instance).
+aggregate (successes out of the episodes run, seeds, skin instance). The tables count an evaluation of
+the held-out set only when it ran all of its configurations, and never a diagnostic run.
 """
 from __future__ import annotations
 
@@ -38,6 +39,7 @@ app = typer.Typer(add_completion=False, help=__doc__, rich_markup_mode=None, no_
 EVAL_CAMERA_HZ = 10  # the policy sees only each step's latest frame, which is the same at any camera rate
 RANDOM_CONFIG_SEED_BASE = 10**6  # --configs random draws from seeds far above any recording attempt's
 AT_FACE = 2e-3  # m: held object this close above the fixture's face (or in it) counts for closest_mm
+HELD_OUT = 10  # configurations in every task's fixed held-out set (`held_out` in sim/tasks/*.py)
 NEW_SKIN_TASKS = {"book": 1}  # the paper evaluated book retrieval with a new skin after the first tore
 TACTILE_ROWS = ("none", "skin", "digit")
 TABLE_MODALITIES = (("cam",), ("cam", "proprio"), ("cam", "wrist"), ("cam", "wrist", "proprio"))
@@ -188,7 +190,8 @@ def checkpoint_info(ckpt: Path) -> dict:
 @app.command()
 def run(
     ckpt: Path = typer.Option(..., help="a run folder (uses checkpoints/last.pt) or a .pt file"),
-    episodes: int = typer.Option(10, help="episodes (the held-out set has 10)"),
+    episodes: int = typer.Option(HELD_OUT, help=f"episodes (the held-out set has {HELD_OUT}; fewer are kept out of "
+                                               "the tables)"),
     variation: str = typer.Option(None, help="a named task variation (Table II)"),
     configs: str = typer.Option("held-out", help="held-out (the fixed 10) or random"),
     config_seed: int = typer.Option(0, help="with --configs random: which fresh draw"),
@@ -220,8 +223,8 @@ def run(
         raise typer.BadParameter("--ablate-skin needs a policy that reads the skin", param_hint="--ablate-skin")
     if episodes < 1 or workers < 1:
         raise typer.BadParameter("--episodes and --workers must be at least 1")
-    if configs == "held-out" and episodes > 10:
-        raise typer.BadParameter("the held-out set has 10 configurations; use --configs random for more",
+    if configs == "held-out" and episodes > HELD_OUT:
+        raise typer.BadParameter(f"the held-out set has {HELD_OUT} configurations; use --configs random for more",
                                  param_hint="--episodes")
     skin_instance = NEW_SKIN_TASKS.get(task, 0) if skin_instance is None else skin_instance
     out_dir = Path(info["run_dir"]) / "eval"
@@ -288,8 +291,10 @@ def out_of_10(r: dict) -> float:
 
 
 def diagnostic(r: dict) -> bool:
-    """A run that changed the policy's inputs or execution to test it: never a table cell."""
-    return bool(r.get("ablate_skin")) or bool(r.get("freeze_skin")) or r.get("ensemble_k") is not None
+    """Never a table cell: a run that changed the policy's inputs or execution to test it, or one that left
+    held-out configurations out (a still of the first one): a cell is successes out of all of them."""
+    return (bool(r.get("ablate_skin")) or bool(r.get("freeze_skin")) or r.get("ensemble_k") is not None
+            or (r["configs"] == "held-out" and r["episodes"] < HELD_OUT))
 
 
 def table_one(results: list[dict]) -> tuple[str, dict]:
@@ -340,6 +345,8 @@ def how_run(r: dict) -> str:
     """What a result changed from a plain held-out evaluation, in words ("" for none)."""
     notes = [f"variation {r['variation']}" if r["variation"] else "",
              f"random configs s{r['config_seed']}" if r["configs"] == "random" else "",
+             f"{r['episodes']} of the {HELD_OUT} held out" if r["configs"] == "held-out" and r["episodes"] < HELD_OUT
+             else "",
              "trained on a frozen skin" if r.get("freeze_skin") else "",
              "skin frozen at test" if r.get("ablate_skin") else "",
              f"ensemble k {r['ensemble_k']:g}" if r.get("ensemble_k") is not None else ""]

@@ -22,7 +22,8 @@ def test_cell_is_mean_and_sample_std():
 def test_table_one_layout_and_values():
     rs = [result("plug", ["cam", "wrist"], s, i) for i, s in enumerate((2, 4, 3))]
     rs += [result("plug", ["cam", "wrist", "skin"], s, i) for i, s in enumerate((8, 9, 10))]
-    rs += [result("card", ["cam", "wrist", "skin"], 5, 0, episodes=5)]  # 5/5 counts as 10/10
+    rs += [result("card", ["cam", "wrist", "skin"], 10, 0)]
+    rs += [result("plug", ["cam", "wrist", "skin"], 1, 0, episodes=1)]  # a still of the first configuration
     rs += [result("plug", ["cam", "wrist", "skin"], 0, 0, variation="color")]  # not in Table I
     rs += [dict(result("plug", ["cam", "wrist", "skin"], 0, 3), ablate_skin=True)]  # a diagnostic, not a seed
     rs += [dict(result("plug", ["cam", "wrist", "skin"], 0, 4), ensemble_k=-10.0)]  # so is other smoothing
@@ -67,9 +68,11 @@ def test_table_runs_counts_lined_up_rollouts_against_insertions_per_evaluation()
     book = dict(result("book", ["cam", "wrist"], 0, 0, episodes=1), results=[{"success": False, "tilt_deg": 3.0}])
     lines = evaluate.table_runs([visk, ablated, old, book]).splitlines()
     assert len(lines) == 5  # header, rule, three plug evaluations; book has no holes to line up with
-    assert lines[2] == "| plug | cam,wrist | quick | 0 | - | 0/1 | - | 7.50 | - | - | - |"  # from before lined_up
-    assert lines[3] == "| plug | cam,wrist,skin | quick | 0 | - | 1/3 | 2/3 | 0.05 | 2.00 | 20.00 | 0.031 |"
-    assert lines[4] == "| plug | cam,wrist,skin | quick | 0 | skin frozen at test | 0/3 | 0/3 | 3.00 | 4.00 | 8.00 | - |"
+    part = "3 of the 10 held out"  # hand-made evaluations of a few configurations
+    assert lines[2] == "| plug | cam,wrist | quick | 0 | 1 of the 10 held out | 0/1 | - | 7.50 | - | - | - |"
+    assert lines[3] == f"| plug | cam,wrist,skin | quick | 0 | {part} | 1/3 | 2/3 | 0.05 | 2.00 | 20.00 | 0.031 |"
+    assert lines[4] == (f"| plug | cam,wrist,skin | quick | 0 | {part}, skin frozen at test | 0/3 | 0/3 | 3.00 | "
+                        "4.00 | 8.00 | - |")
     assert evaluate.table_runs([book]) == ""
 
 

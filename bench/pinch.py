@@ -10,7 +10,8 @@ the force sits on the pad, so a jump of that common position reads as a touch no
 
 Per expert episode (record.py's attempt seeds, so episode i is attempt i of `record.py --seed S`), after each
 control step: both pads' centres of pressure in the skin pad's frame; the steps where their common position
-(the mean of the two) moved more than --jump-mm, and the phase they fell in; and how far the skin reads from
+(the mean of the two) moved more than --jump-mm, and the phase they fell in (a jump is the open position
+moving unless the contact patch itself moved, the object slipping in the grasp); and how far the skin reads from
 its reset baseline during the free start (control steps FREE: the hand is still well above any fixture), as
 the median over those steps of the largest chip change. Physics only: no cameras, no policy.
 """

@@ -129,3 +129,10 @@ def test_compare_sensors_pools_seeds_and_leaves_out_diagnostics(tmp_path):
     assert "| AnySkin, cam,wrist | 5.0 +- 1.4 |" in out.output
     assert "| DIGIT (minus first frame), cam,wrist | 2.0 +- 0.0 |" in out.output
     assert "cam,wrist: AnySkin 5.0 vs best DIGIT 2.0: +150%" in out.output
+
+
+def test_every_task_holds_out_the_configurations_the_tables_count():
+    from sim.tasks import TASKS
+
+    counts = {name: len(task().held_out_configs()) for name, task in TASKS.items()}
+    assert counts == dict.fromkeys(TASKS, evaluate.HELD_OUT)

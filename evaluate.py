@@ -294,7 +294,7 @@ def diagnostic(r: dict) -> bool:
     """Never a table cell: a run that changed the policy's inputs or execution to test it, or one that left
     held-out configurations out (a still of the first one): a cell is successes out of all of them."""
     return (bool(r.get("ablate_skin")) or bool(r.get("freeze_skin")) or r.get("ensemble_k") is not None
-            or (r["configs"] == "held-out" and r["episodes"] < HELD_OUT))
+            or (r.get("configs") == "held-out" and r.get("episodes", HELD_OUT) < HELD_OUT))
 
 
 def table_one(results: list[dict]) -> tuple[str, dict]:

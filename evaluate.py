@@ -193,7 +193,7 @@ def run(
     episodes: int = typer.Option(HELD_OUT, help=f"episodes (the held-out set has {HELD_OUT}; fewer are kept out of "
                                                "the tables)"),
     variation: str = typer.Option(None, help="a named task variation (Table II)"),
-    configs: str = typer.Option("held-out", help="held-out (the fixed 10) or random"),
+    configs: str = typer.Option("held-out", help=f"held-out (the fixed {HELD_OUT}) or random"),
     config_seed: int = typer.Option(0, help="with --configs random: which fresh draw"),
     skin_instance: int = typer.Option(None, help="simulated skin to evaluate with [default: 0; book: a new one, 1]"),
     workers: int = typer.Option(1, help="parallel rollout processes"),

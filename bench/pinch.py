@@ -28,9 +28,11 @@ import visk  # noqa: E402
 from schema import SKIN_CHIPS  # noqa: E402
 from sim import make_env  # noqa: E402
 from sim.experts import make_expert  # noqa: E402
+from sim.tasks import TASKS  # noqa: E402
+from sim.tasks.held import HeldObjectTask  # noqa: E402
 from sim.world import contact_rows  # noqa: E402
 
-HELD_TASKS = ("plug", "usb", "card")  # the tasks that start with the object pinched
+HELD_TASKS = tuple(name for name, task in TASKS.items() if issubclass(task, HeldObjectTask))  # start pinched
 FREE = slice(2, 11)  # control steps 2-10 of the approach: 1 s in, the hand still moving through free air
 
 

@@ -48,6 +48,7 @@ PRESSED_N = 2.0  # N, mean pressing force (pressing_force) over a control step: 
 TOUCH_N = 0.5  # N, below this the object is free; between the two a light touch, left out
 # m: a held press's aim off the holes, from PRESS_MIN out to the task's lead-in, and across its axis
 PRESS_MIN, PRESS_ACROSS = 0.8 * MM, 0.4 * MM
+LEAD_IN_TASKS = tuple(name for name, task in TASKS.items() if hasattr(task, "lead_in"))  # plug, usb
 PRESS_STEPS = 90  # 9 s from the start pose: over the aim, lowered, pressed in place for about 5 s
 HELD_OUT = 1 / 3  # this fraction of the episodes (the last ones) is the test set
 # BASELINE: the median of the readings of the second control step: not of the reset observation (the reset
@@ -211,9 +212,9 @@ def probe(train: list[dict], test: list[dict], feature: str, label) -> float:
 
 
 def held_press_report(task: str, trials: int, seed: int) -> int:
-    leads = [name for name, t in TASKS.items() if hasattr(t, "lead_in")]
-    if task not in leads:
-        raise SystemExit(f"--held-press needs a task whose holes have lead-ins ({', '.join(leads)}), got {task!r}")
+    if task not in LEAD_IN_TASKS:
+        raise SystemExit(f"--held-press needs a task whose holes have lead-ins ({', '.join(LEAD_IN_TASKS)}), "
+                         f"got {task!r}")
     if trials < 8:
         raise SystemExit(f"--held-press must be >= 8 (four or more trials per axis), got {trials}")
     r, band = held_press(task, trials, seed), dipped(task)
@@ -264,7 +265,7 @@ def main(argv=None) -> int:
         print(f"phase {phase:9s} vs rest: skin {fmt(probe(train, test, 'skin', is_phase))}, "
               f"proprio {fmt(probe(train, test, 'proprio', is_phase))}")
 
-    band = dipped(args.task) if hasattr(TASKS[args.task], "lead_in") else (np.inf, -np.inf)  # card, book: none
+    band = dipped(args.task) if args.task in LEAD_IN_TASKS else (np.inf, -np.inf)  # card, book: no slope
 
     def on_slope(e):
         return labels(e["force"])[0] & (e["depth"] > band[0]) & (e["depth"] < band[1])

@@ -5,13 +5,15 @@
 Two rigid pads squeezing a rigid object fix the object's balance, but not where the two pads' forces sit
 together: shifting both pads' centres of pressure by the same amount (a force pair on one line) changes
 nothing the object feels, so Bullet's contact manifold leaves that common position wherever its points
-happened to be made. A compliant pad would hold it at the contact patch's centre. The skin model reads where
-the force sits on the pad, so a jump of that common position reads as a touch nothing made.
+happened to be made. Read raw, a jump of that common position is a touch nothing made; the skin reads the
+pinch as two compliant pads share it instead (sim/world.py resolve_pinch), which this bench checks.
 
 Per expert episode (record.py's attempt seeds, so episode i is attempt i of `record.py --seed S`), after each
 control step: both pads' centres of pressure in the skin pad's frame; the steps where their common position
 (the mean of the two) moved more than --jump-mm, and the phase they fell in (a jump is the open position
-moving unless the contact patch itself moved, the object slipping in the grasp); and how far the skin reads from
+moving unless the contact patch itself moved, the object slipping in the grasp); the steps where the centre of
+pressure the skin reads (world.pad_contacts(), the pinch resolved as two compliant pads: sim/world.py
+resolve_pinch) moved as far, which only the pair's moment or the patch moves; and how far the skin reads from
 its reset baseline during the free start (control steps FREE: the hand is still well above any fixture), as
 the median over those steps of the largest chip change. Physics only: no cameras, no policy.
 """
@@ -48,11 +50,11 @@ def pad_centres(world) -> np.ndarray:
     """(2, 2) mm: the skin pad's and the other pad's centre of pressure from the held object, both in the
     skin pad's frame (the other pad faces it, so its points project onto the same plane)."""
     origin, rot = world.pad_pose()
+    points = p.getContactPoints(physicsClientId=world.client)
     out = []
     for tip in (world.robot["left_tip"], world.robot["right_tip"]):
-        pts = [c for c in p.getContactPoints(bodyA=world.body, linkIndexA=tip, physicsClientId=world.client)
-               if c[2] != world.body]
-        out.append(centre_of_pressure(contact_rows(pts, origin, rot))[1])
+        c = contact_rows(points, (world.body, tip), origin, rot)
+        out.append(centre_of_pressure(c.rows[c.bodies != world.body])[1])
     return np.array(out)
 
 
@@ -69,17 +71,22 @@ def episode(env, seed: int, jump_mm: float) -> dict:
     expert = make_expert(env, seed=seed)
     expert.reset(obs, info)
     baseline = visk.skin_baseline(obs["skin"])  # as a policy's: the reset readings
-    skin, common, phases, done = [], [pad_centres(env.world).mean(0)], [], False
+    skin, phases, done = [], [], False
+    common, read = [pad_centres(env.world).mean(0)], [centre_of_pressure(env.world.pad_contacts())[1]]
     while not done:
         phases.append(expert.phase)
         obs, _, terminated, truncated, step_info = env.step(expert.act(obs))
         done = terminated or truncated
         skin.append(obs["skin"])
         common.append(pad_centres(env.world).mean(0))
-    moved = np.linalg.norm(np.diff(np.array(common), axis=0), axis=1)
-    return {"steps": len(skin), "success": bool(step_info["success"]),
-            "jumps": [(int(k) + 1, phases[k], float(moved[k])) for k in np.flatnonzero(moved > jump_mm)],
-            "free_ut": float(np.median(chip_change(np.array(skin)[FREE], baseline)))}
+        read.append(centre_of_pressure(env.world.pad_contacts())[1])
+
+    def jumps(track):
+        moved = np.linalg.norm(np.diff(np.array(track), axis=0), axis=1)
+        return [(int(k) + 1, phases[k], float(moved[k])) for k in np.flatnonzero(moved > jump_mm)]
+
+    return {"steps": len(skin), "success": bool(step_info["success"]), "jumps": jumps(common),
+            "read_jumps": jumps(read), "free_ut": float(np.median(chip_change(np.array(skin)[FREE], baseline)))}
 
 
 def main(task: str = typer.Option(..., help=f"a task that starts pinched: {', '.join(HELD_TASKS)}"),
@@ -93,19 +100,20 @@ def main(task: str = typer.Option(..., help=f"a task that starts pinched: {', '.
         raise typer.BadParameter("must be at least 1", param_hint="--episodes")
     env = make_env(task, sensors=("skin",), camera_hz=0)
     print(f"| episode | steps | expert | common-position jumps > {jump_mm:g} mm (step, phase, mm) | "
-          f"free start, largest chip change uT |")
-    print("|---|---|---|---|---|")
+          f"skin-read jumps | free start, largest chip change uT |")
+    print("|---|---|---|---|---|---|")
     rows = []
     for i in range(episodes):
         r = episode(env, record.attempt_seed(seed, task, i), jump_mm)
         rows.append(r)
-        jumps = ", ".join(f"{t} {ph} {mm:.1f}" for t, ph, mm in r["jumps"]) or "-"
-        print(f"| {i} | {r['steps']} | {'ok' if r['success'] else 'failed'} | {jumps} | {r['free_ut']:.0f} |",
-              flush=True)
+        jumps, read = (", ".join(f"{t} {ph} {mm:.1f}" for t, ph, mm in r[k]) or "-" for k in ("jumps", "read_jumps"))
+        print(f"| {i} | {r['steps']} | {'ok' if r['success'] else 'failed'} | {jumps} | {read} | "
+              f"{r['free_ut']:.0f} |", flush=True)
     env.close()
     free = np.array([r["free_ut"] for r in rows])
     print(f"{sum(bool(r['jumps']) for r in rows)} of {episodes} episodes jump "
-          f"({sum(len(r['jumps']) for r in rows)} jumps); free start off its baseline by more than 20 uT in "
+          f"({sum(len(r['jumps']) for r in rows)} jumps), the skin's read centre in "
+          f"{sum(bool(r['read_jumps']) for r in rows)} ({sum(len(r['read_jumps']) for r in rows)}); free start off its baseline by more than 20 uT in "
           f"{(free > 20).sum()} (median {np.median(free):.0f} uT, largest {free.max():.0f} uT)")
 
 

@@ -21,6 +21,7 @@ from __future__ import annotations
 import math
 import time
 from dataclasses import dataclass, field
+from typing import NamedTuple
 
 import numpy as np
 import pybullet as p
@@ -141,24 +142,76 @@ def _limit_lead_pos(target: np.ndarray, actual: np.ndarray, v_target: np.ndarray
     return np.array([side[0], side[1], up]), v_target * np.array([fade_side, fade_side, fade_up])
 
 
-def contact_rows(points, origin, rot_world_to_pad: np.ndarray) -> np.ndarray:
-    """PyBullet contact points (pad = body A) -> (N, 5) [x_mm, y_mm, normal_N, shear_x_N, shear_y_N].
+class PadContacts(NamedTuple):
+    """A pad's contacts in the skin pad's frame, one entry per contact point."""
 
-    Position: where the contact lies on the pad, in the pad frame (mm). Forces: what the object
-    exerts ON the pad; the normal force presses into the pad (>= 0), the shear is the friction
-    force on the pad's surface in pad x, y.
+    rows: np.ndarray  # (N, 5) [x_mm, y_mm, normal_N, shear_x_N, shear_y_N]: see contact_rows
+    bodies: np.ndarray  # (N,) the touching body's id
+    z_mm: np.ndarray  # (N,) the point's height along the pad normal
+    normal_z: np.ndarray  # (N,) pad-z component of the normal force's direction on the pad (-1: pressed into it)
+
+
+def contact_rows(points, pad: tuple[int, int], origin, rot_world_to_pad: np.ndarray) -> PadContacts:
+    """PyBullet contact points, unfiltered (in the engine's own body order) -> those touching pad (body, link).
+
+    Rows: where the contact lies on the pad, in the pad frame (mm), and what the object exerts ON the pad:
+    the normal force presses into the pad (>= 0), the shear is the friction force on the pad's surface in
+    pad x, y. The engine's order matters: a query filtered on the pad as body A flips the normal of a pair
+    the engine holds the other way round but not its friction directions (a pinched usb stick's wrench
+    balanced only in the engine's order), so the friction on the pad is +friction where the pad is the
+    engine's body A and -friction where it is its body B.
     """
-    if not points:
-        return np.zeros((0, 5))
-    pos = np.array([c[5] for c in points]) - origin
-    # lateralFriction * lateralFrictionDir is the friction force on body A, the pad (the
-    # hanging-weight test checks it: both tips together carry -m g).
-    shear = (np.array([c[10] for c in points])[:, None] * np.array([c[11] for c in points])
-             + np.array([c[12] for c in points])[:, None] * np.array([c[13] for c in points]))
+    hits = [(c, 1.0) for c in points if (c[1], c[3]) == pad] + [(c, -1.0) for c in points if (c[2], c[4]) == pad]
+    if not hits:
+        return PadContacts(np.zeros((0, 5)), np.zeros(0, int), np.zeros(0), np.zeros(0))
+    sign = np.array([s for _, s in hits])
+    pos = np.array([c[5] if s > 0 else c[6] for c, s in hits]) - origin
+    # the engine's contactNormalOnB pushes its body A: the normal force on the pad is +n if the pad is A
+    normal_dir = sign[:, None] * np.array([c[7] for c, _ in hits]) @ rot_world_to_pad.T
+    friction = (np.array([c[10] for c, _ in hits])[:, None] * np.array([c[11] for c, _ in hits])
+                + np.array([c[12] for c, _ in hits])[:, None] * np.array([c[13] for c, _ in hits]))
+    shear = sign[:, None] * friction @ rot_world_to_pad.T
     local = pos @ rot_world_to_pad.T * 1000.0
-    shear_pad = shear @ rot_world_to_pad.T
-    normal = np.array([c[9] for c in points])
-    return np.column_stack([local[:, 0], local[:, 1], normal, shear_pad[:, 0], shear_pad[:, 1]])
+    normal = np.array([c[9] for c, _ in hits])
+    rows = np.column_stack([local[:, 0], local[:, 1], normal, shear[:, 0], shear[:, 1]])
+    bodies = np.array([c[2] if s > 0 else c[1] for c, s in hits])
+    return PadContacts(rows, bodies, local[:, 2], normal_dir[:, 2])
+
+
+def resolve_pinch(own: np.ndarray, other: np.ndarray, gap_mm: float) -> np.ndarray:
+    """The skin pad's rows from a pinched object, loaded as two equal compliant pads would load them.
+
+    own, other: (N, 5), (M, 5) rows of the object on the skin pad and on the facing pad, both in the skin
+    pad's frame; gap_mm: how far the facing pad's points lie along the skin pad's normal. Two rigid pads
+    squeezing a rigid object fix the wrench they apply together, not how they share it: shifting both
+    pads' forces along the pad, or shearing the two pads against each other with the tilt that balances it,
+    changes nothing the object feels, and Bullet leaves those splits wherever its solver found them (a
+    usb stick's pads swapped 4 N of opposed shear mid-air), as it leaves which of the patch's vertices its
+    manifold keeps (one replaced by an inner point moved a stick's reading by 387 uT mid-air). Equal
+    compliant pads under a rigid face share the wrench one way: each carries half the pair's shear, and the
+    pressure is linear over the patch, the object's tilt loading one pad's side as it unloads the other's,
+    so both centres of pressure sit off the patch's centre by equal and opposite amounts that carry the
+    pair's in-plane moment. Returned: the patch (the box around both pads' points) as its four corners,
+    carrying the skin pad's normal force as that linear pressure (clipped at zero where it would pull:
+    lift-off) and half the pair's shear spread with it.
+    """
+    f_own, f_other = own[:, 2].sum(), other[:, 2].sum()
+    if f_own <= 0.0 or f_other <= 0.0:
+        return own
+    both = np.concatenate([own[:, :2], other[:, :2]])
+    (x0, y0), (x1, y1) = both.min(0), both.max(0)
+    corners = np.array([[x0, y0], [x1, y0], [x1, y1], [x0, y1]])
+    centre = corners.mean(0)  # moments about the mid-plane here
+    shear, shear_other = own[:, 3:5].sum(0), other[:, 3:5].sum(0)
+
+    def moment(rows, shear):  # N mm: what the pad's forces turn the object by, as (y, -x) components
+        return (rows[:, :2] - centre).T @ rows[:, 2] - gap_mm / 2 * shear
+
+    offset = (moment(own, shear) - moment(other, shear_other)) / (f_own + f_other)
+    u = corners - centre
+    weights = np.clip(f_own / 4 + u @ (np.linalg.pinv(u.T @ u) @ (f_own * offset)), 0.0, None)
+    weights *= f_own / weights.sum()
+    return np.column_stack([corners, weights, np.outer(weights / f_own, (shear + shear_other) / 2)])
 
 
 @dataclass
@@ -279,10 +332,22 @@ class Workcell:
                 "digit_right": self.link_pose(self.robot["right_tip"])}
 
     def pad_contacts(self) -> np.ndarray:
-        """Instantaneous contacts on the left pad, (N, 5) [x_mm, y_mm, normal_N, shear_x_N, shear_y_N]."""
+        """Instantaneous contacts on the left pad, (N, 5) [x_mm, y_mm, normal_N, shear_x_N, shear_y_N], those of an
+        object pinched against the right pad shared as compliant pads would share them (resolve_pinch)."""
         origin, rot = self.pad_pose()
-        points = p.getContactPoints(bodyA=self.body, linkIndexA=self.pad_link, physicsClientId=self.client)
-        return contact_rows(points, origin, rot)
+        points = p.getContactPoints(physicsClientId=self.client)  # the engine's order: see contact_rows
+        own = contact_rows(points, (self.body, self.pad_link), origin, rot)
+        facing = contact_rows(points, (self.body, self.robot["right_tip"]), origin, rot)
+        rows = []
+        for body in dict.fromkeys(own.bodies.tolist()):  # in the engine's order: deterministic
+            mine, theirs = own.bodies == body, facing.bodies == body
+            r = own.rows[mine]
+            # pinched: pressed into both pads' faces from between them, not touched by the tips' ends
+            if theirs.any() and own.normal_z[mine].mean() < -0.9 and facing.normal_z[theirs].mean() > 0.9:
+                gap = facing.z_mm[theirs].mean() - own.z_mm[mine].mean()
+                r = resolve_pinch(r, facing.rows[theirs], gap)
+            rows.append(r)
+        return np.concatenate(rows) if rows else np.zeros((0, 5))
 
     def render(self, stream: str) -> np.ndarray:
         """One (128, 128, 3) frame of a camera or, with DIGIT tips, of a gel."""

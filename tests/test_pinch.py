@@ -36,5 +36,5 @@ def test_one_usb_episode_reports_its_jumps_and_free_start():
     r = CliRunner().invoke(app, ["--task", "usb", "--episodes", "1"])
     assert r.exit_code == 0, r.output
     row = [line for line in r.output.splitlines() if line.startswith("| 0 |")][0].split("|")
-    assert row[3].strip() == "ok" and 0.0 <= float(row[5]) < 20.0  # attempt 0 starts at its baseline
+    assert row[3].strip() == "ok" and 0.0 <= float(row[6]) < 20.0  # attempt 0 starts at its baseline
     assert "of 1 episodes jump" in r.output

@@ -82,7 +82,7 @@ def test_leave_one_out_scores_a_separable_direction_perfectly_and_noise_near_cha
 
 
 def test_cli_held_press_needs_a_task_with_lead_ins_and_enough_trials():
-    with pytest.raises(SystemExit, match="lead-ins \(plug, usb\)"):
+    with pytest.raises(SystemExit, match=r"lead-ins \(plug, usb\)"):
         main(["--task", "card", "--held-press", "10"])
     with pytest.raises(SystemExit, match="--held-press must be >= 8"):
         main(["--task", "plug", "--held-press", "3"])

@@ -8,7 +8,8 @@ import pytest
 from schema import CAMERAS, IMAGE_SHAPE, PROPRIO_DIM, SKIN_HZ, CONTROL_HZ
 from sim import make_env, robot
 from sim.tasks.base import Task
-from sim.world import LEAD_POS, TASK_CENTRE, Workcell, _limit_lead_pos, contact_rows, quat_to_matrix
+from sim.world import LEAD_POS, TASK_CENTRE, Workcell, _limit_lead_pos, contact_rows, quat_to_matrix, \
+    resolve_pinch
 
 CX, CY = TASK_CENTRE
 DOWN = (1.0, 0.0, 0.0, 0.0)  # TCP pointing down
@@ -103,11 +104,11 @@ def test_grasp_holds_through_a_20cm_transport(world):
     assert abs(rows[:, 2].sum() - 10.0) < 1.0  # the pad feels the grip force
     # Friction on both tips together carries the weight: the pads are dragged down by m g.
     shear_world = np.zeros(3)
+    points = p.getContactPoints(physicsClientId=world.client)
     for tip in ("left_tip", "right_tip"):
         pos, quat = world.link_pose(world.robot[tip])
         rot = quat_to_matrix(quat).T
-        pts = p.getContactPoints(bodyA=world.body, linkIndexA=world.robot[tip], physicsClientId=world.client)
-        r = contact_rows(pts, pos, rot)
+        r = contact_rows(points, (world.body, world.robot[tip]), pos, rot).rows
         shear_world += rot.T @ [r[:, 3].sum(), r[:, 4].sum(), 0.0]
     assert shear_world[2] == pytest.approx(-0.1 * 9.81, abs=0.1)
     before = _obj_in_tcp(world, box)
@@ -132,6 +133,87 @@ def test_turning_the_hand_does_not_load_a_held_object_sideways(world):
     world.step([0] * 6 + [1.0])
     after = world.pad_contacts()[:, 3:5].sum(0)
     assert np.linalg.norm(after - before) < 0.3
+
+
+CORNERS = np.array([[-4.0, -2.0], [4.0, -2.0], [4.0, 2.0], [-4.0, 2.0]])  # mm, a pinched face's patch
+GAP = 8.0  # mm between the pads
+
+
+def _press(cop, shear=(0.0, 0.0), force=10.0):
+    """Rows of `force` N on the patch's corners, centred at cop (mm), with `shear` N in all."""
+    weights = force / 4 + force * (CORNERS[:, 0] * cop[0] / 64 + CORNERS[:, 1] * cop[1] / 16)
+    return np.column_stack([CORNERS, weights, np.outer(weights / force, shear)])
+
+
+def _cop(rows):
+    return rows[:, :2].T @ rows[:, 2] / rows[:, 2].sum()
+
+
+def test_resolve_pinch_drops_what_the_object_does_not_feel():
+    plain = resolve_pinch(_press((0, 0)), _press((0, 0)), GAP)
+    assert np.allclose(plain, _press((0, 0)))
+    # both pads' forces moved together along the pad
+    assert np.allclose(resolve_pinch(_press((2.4, 0.5)), _press((2.4, 0.5)), GAP), plain)
+    # the pads sheared against each other by 2 N, with the tilt whose moment balances that shear couple
+    opposed = resolve_pinch(_press((0, 0.8), (0, 2)), _press((0, -0.8), (0, -2)), GAP)
+    assert np.allclose(opposed, plain)
+
+
+def test_resolve_pinch_keeps_the_pairs_force_and_moment_shared_evenly():
+    tilted = resolve_pinch(_press((2.4, 0)), _press((-2.4, 0)), GAP)  # the object tilted in the grasp
+    assert np.allclose(_cop(tilted), [2.4, 0.0]) and tilted[:, 2].sum() == pytest.approx(10.0)
+    assert np.allclose(_cop(resolve_pinch(_press((2.4, 0)), _press((0, 0)), GAP)), [1.2, 0.0])  # half each
+    # 2 N of shear on the skin pad alone: each pad carries 1 N, and the moment that shear made at the skin
+    # pad's face (2 N x 4 mm from the mid-plane) moves to the normal forces, 8 N mm / 20 N = 0.4 mm
+    lopsided = resolve_pinch(_press((0, 0), (2, 0)), _press((0, 0)), GAP)
+    assert np.allclose(lopsided[:, 3:5].sum(0), [1.0, 0.0]) and np.allclose(_cop(lopsided), [-0.4, 0.0])
+
+
+def test_resolve_pinch_lifts_off_rather_than_pull_and_leaves_an_unpinched_pad_alone():
+    # tilted as far as the forces go (each pad's on its far edge) and sheared against each other on top:
+    # a linear pressure carrying that moment would pull on the skin pad's -x edge; it lifts off there instead
+    edge = _press((4.0, 0), (-2, 0))
+    lifted = resolve_pinch(edge, _press((-4.0, 0), (2, 0)), GAP)
+    assert np.allclose(lifted[:, 2], [0.0, 5.0, 5.0, 0.0]) and np.allclose(lifted[:, 3:5], 0.0)
+    assert resolve_pinch(edge, np.zeros((0, 5)), GAP) is edge
+
+
+def test_resolve_pinch_reads_the_patch_whichever_of_its_vertices_bullet_kept():
+    # the (-4, -2) corner's point replaced by an inner one, the forces re-solved to the same balance
+    kept = np.array([[4.0, -2.0, 2.5, 0, 0], [4.0, 2.0, 1.25, 0, 0], [-4.0, 2.0, 1.25, 0, 0], [-2.0, 0.0, 5.0, 0, 0]])
+    assert np.allclose(resolve_pinch(kept, _press((0, 0)), GAP), _press((0, 0)))
+
+
+def test_a_held_stick_drags_both_pads_down_by_its_weight_whichever_body_bullet_holds_first():
+    """The engine holds the usb task's pinch with the stick as its body A (the bare box above: the pad); a
+    query filtered on the pad flips that pair's normals but not its friction, and read the weight as lift."""
+    env = make_env("usb", sensors=("skin",), camera_hz=0)
+    env.reset(seed=0)
+    w = env.world
+    points = p.getContactPoints(physicsClientId=w.client)
+    assert any(c[2] == w.body and c[4] == w.pad_link for c in points)  # the swapped order this test is for
+    shear_world = np.zeros(3)
+    for tip in ("left_tip", "right_tip"):
+        pos, quat = w.link_pose(w.robot[tip])
+        rot = quat_to_matrix(quat).T
+        r = contact_rows(points, (w.body, w.robot[tip]), pos, rot).rows
+        shear_world += rot.T @ [r[:, 3].sum(), r[:, 4].sum(), 0.0]
+    mass = p.getDynamicsInfo(env.task.scene.held, -1, physicsClientId=w.client)[0]
+    env.close()
+    assert shear_world[2] == pytest.approx(-mass * 9.81, abs=0.05)
+
+
+def test_a_pinched_box_reads_its_patch_centre_wherever_bullet_put_the_force(world):
+    """The skin reads a pinched, untouched box at its patch's centre, as it would a compliant pad's."""
+    world.reset_scene()
+    world.reset_robot((0.4, 0.0, 0.15), DOWN, opening=0.06)
+    box = world.add_box((0.012, 0.001, 0.005), (0.4, 0, 0.5), mass=0.02)
+    world.grasp(box, (0.003, 0.0, 0.0), (0, 0, 0, 1), force=10.0)
+    for _ in range(3):
+        world.step([0] * 6 + [1.0])
+        rows = world.pad_contacts()
+        assert rows[:, 2].sum() == pytest.approx(10.0, abs=1.0)
+        assert np.linalg.norm(_cop(rows) - rows[:, :2].mean(0)) < 0.3  # mm: the box's weight's moment is tiny
 
 
 def test_pushed_peg_penetrates_less_than_0_3_mm(world):

@@ -204,7 +204,7 @@ def resolve_pinch(own: np.ndarray, other: np.ndarray, gap_mm: float) -> np.ndarr
     centre = corners.mean(0)  # moments about the mid-plane here
     shear, shear_other = own[:, 3:5].sum(0), other[:, 3:5].sum(0)
 
-    def moment(rows, shear):  # N mm: what the pad's forces turn the object by, as (y, -x) components
+    def moment(rows, shear):  # N mm: the torque the pad's forces put on the object about there, as (-tau_y, tau_x)
         return (rows[:, :2] - centre).T @ rows[:, 2] - gap_mm / 2 * shear
 
     offset = (moment(own, shear) - moment(other, shear_other)) / (f_own + f_other)

@@ -95,6 +95,18 @@ def test_commanded_centimetre_moves_land_within_a_millimetre(world):
         world.step([0.0] * 6)
 
 
+def _friction_on_pads(w) -> np.ndarray:
+    """World-frame friction force on both fingertips together (N), from contact_rows."""
+    points = p.getContactPoints(physicsClientId=w.client)
+    total = np.zeros(3)
+    for tip in ("left_tip", "right_tip"):
+        pos, quat = w.link_pose(w.robot[tip])
+        rot = quat_to_matrix(quat).T
+        r = contact_rows(points, (w.body, w.robot[tip]), pos, rot).rows
+        total += rot.T @ [r[:, 3].sum(), r[:, 4].sum(), 0.0]
+    return total
+
+
 def test_grasp_holds_through_a_20cm_transport(world):
     world.reset_scene()
     world.reset_robot((0.35, -0.1, 0.15), DOWN, opening=0.06)
@@ -103,14 +115,7 @@ def test_grasp_holds_through_a_20cm_transport(world):
     rows = world.pad_contacts()
     assert abs(rows[:, 2].sum() - 10.0) < 1.0  # the pad feels the grip force
     # Friction on both tips together carries the weight: the pads are dragged down by m g.
-    shear_world = np.zeros(3)
-    points = p.getContactPoints(physicsClientId=world.client)
-    for tip in ("left_tip", "right_tip"):
-        pos, quat = world.link_pose(world.robot[tip])
-        rot = quat_to_matrix(quat).T
-        r = contact_rows(points, (world.body, world.robot[tip]), pos, rot).rows
-        shear_world += rot.T @ [r[:, 3].sum(), r[:, 4].sum(), 0.0]
-    assert shear_world[2] == pytest.approx(-0.1 * 9.81, abs=0.1)
+    assert _friction_on_pads(world)[2] == pytest.approx(-0.1 * 9.81, abs=0.1)
     before = _obj_in_tcp(world, box)
     for _ in range(20):
         world.step([0.01, 0, 0, 0, 0, 0, 1.0])
@@ -185,22 +190,18 @@ def test_resolve_pinch_reads_the_patch_whichever_of_its_vertices_bullet_kept():
 
 
 def test_a_held_stick_drags_both_pads_down_by_its_weight_whichever_body_bullet_holds_first():
-    """The engine holds the usb task's pinch with the stick as its body A (the bare box above: the pad); a
-    query filtered on the pad flips that pair's normals but not its friction, and read the weight as lift."""
+    """The engine holds the usb task's pinch with the stick as its body A (test_grasp_holds_through_a_20cm_transport's
+    box the other way round); a query filtered on the pad flips that pair's normals but not its friction, and
+    read the weight as lift."""
     env = make_env("usb", sensors=("skin",), camera_hz=0)
     env.reset(seed=0)
     w = env.world
     points = p.getContactPoints(physicsClientId=w.client)
     assert any(c[2] == w.body and c[4] == w.pad_link for c in points)  # the swapped order this test is for
-    shear_world = np.zeros(3)
-    for tip in ("left_tip", "right_tip"):
-        pos, quat = w.link_pose(w.robot[tip])
-        rot = quat_to_matrix(quat).T
-        r = contact_rows(points, (w.body, w.robot[tip]), pos, rot).rows
-        shear_world += rot.T @ [r[:, 3].sum(), r[:, 4].sum(), 0.0]
+    friction = _friction_on_pads(w)
     mass = p.getDynamicsInfo(env.task.scene.held, -1, physicsClientId=w.client)[0]
     env.close()
-    assert shear_world[2] == pytest.approx(-mass * 9.81, abs=0.05)
+    assert friction[2] == pytest.approx(-mass * 9.81, abs=0.05)
 
 
 def test_a_pinched_box_reads_its_patch_centre_wherever_bullet_put_the_force(world):

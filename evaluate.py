@@ -14,7 +14,8 @@ tolerance of it at some step, pushed home or not; plug and usb also face_offset_
 face_command_mm: the median distance of the pins from their holes' centres while at the face, how far
 they slid there, and the median sideways move the policy commanded a step there (a search that commands
 less than friction lets through stalls), i.e. where the policy searched and how much; book instead:
-tilt_deg and out_mm, the target book's largest tilt and how far its back came out of the rack) and the
+tilt_deg and out_mm, the target book's largest tilt and how far its back came out of the rack, and
+other_tilt_deg and other_out_mm, the same for whichever other book went furthest) and the
 aggregate (successes out of the episodes run, seeds, skin instance). The tables count an evaluation of
 the held-out set only when it ran all of its configurations, and never a diagnostic run.
 """
@@ -90,7 +91,7 @@ def rollout(job: dict) -> dict:
     closest = np.inf  # m: the held object's smallest excess over its hole or slot edge at the face (plug, usb, card)
     deepest = -np.inf  # m: and how deep it got while lined up (a rollout can line up and never be pushed home)
     at_face, commanded = [], []  # plug, usb: the pins' offset from their holes (fixture plane), sideways command
-    furthest = {}  # book: the largest tilt and pull-out of the target book (the scene's progress())
+    furthest = {}  # book: the largest tilt and pull-out of the target book and of the others (scene.progress())
     frames = [] if job["video"] else None
     try:
         obs, _ = env.reset(config=job["config"], seed=job["seed"])

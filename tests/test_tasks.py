@@ -269,6 +269,21 @@ def test_book_progress_reports_tilt_and_how_far_the_book_is_out(client):
     assert scene.progress()["tilt_deg"] == pytest.approx(30.0, abs=0.01)
     p.resetBasePositionAndOrientation(book, (RACK_FRONT - 0.12, 0.0, 0.15), (0, 0, 0, 1), physicsClientId=client)
     assert scene.progress()["out_mm"] == pytest.approx((0.12 - BOOK_DEPTH / 2) / MM, abs=1.0)  # centre 120 mm out
+    assert scene.progress()["other_out_mm"] < 0 and scene.progress()["other_tilt_deg"] < 1.0  # the others stand
+
+
+def test_book_progress_tells_a_neighbour_pulled_out_instead(client):
+    task = BookTask()
+    scene = task.spawn(client, task.held_out_configs()[0], None)
+    wrong = scene.books[next(k for k in scene.books if k != scene.target)]
+    pos = p.getBasePositionAndOrientation(wrong, physicsClientId=client)[0]
+    p.resetBasePositionAndOrientation(wrong, pos, p.getQuaternionFromEuler((0, -np.radians(20), 0)),
+                                      physicsClientId=client)
+    assert scene.progress()["other_tilt_deg"] == pytest.approx(20.0, abs=0.01)
+    p.resetBasePositionAndOrientation(wrong, (RACK_FRONT - 0.12, 0.3, 0.15), (0, 0, 0, 1), physicsClientId=client)
+    moved = scene.progress()
+    assert moved["other_out_mm"] == pytest.approx((0.12 - BOOK_DEPTH / 2) / MM, abs=1.0)
+    assert moved["tilt_deg"] < 1.0 and moved["out_mm"] < 0  # the red book still stands in the rack
 
 
 @pytest.mark.parametrize("name", TASKS)

@@ -122,10 +122,14 @@ class RackScene:
 
     def progress(self) -> dict:
         """How far the target book has come, for rollouts that fail: its tilt (deg) and where its back is
-        (mm in front of the rack's front edge: -149 standing, behind the lip, > OUT_MARGIN once out)."""
-        book = self.books[self.target]
-        back = world_corners(self.client, book)[:, 0].max()
-        return {"tilt_deg": tilt(self.client, book), "out_mm": (RACK_FRONT - back) / MM}
+        (mm in front of the rack's front edge: -149 standing, behind the lip, > OUT_MARGIN once out); and the
+        same for the furthest of the other books, which tells a policy that went for the wrong book."""
+        def out_mm(book):
+            return (RACK_FRONT - world_corners(self.client, book)[:, 0].max()) / MM
+
+        book, others = self.books[self.target], [b for k, b in self.books.items() if k != self.target]
+        return {"tilt_deg": tilt(self.client, book), "out_mm": out_mm(book),
+                "other_tilt_deg": max(tilt(self.client, b) for b in others), "other_out_mm": max(map(out_mm, others))}
 
 
 def world_corners(client: int, body: int) -> np.ndarray:

@@ -4,9 +4,9 @@
 
 The vision-side twin of `python -m sim.probe` (which asks whether the skin feels contact). One preset
 ImageEncoder per camera (cam1-3 and wrist, as a `cam,wrist` policy sees them) and a small head learn to
-regress, from one control step's frames, the fixture's xy on the table ("on the table": every step of an
-episode shares one label, so the demos hold as many labels as episodes) and its xy relative to the TCP
-("from the hand": what a policy servoing to the fixture needs). Training uses the preset's batch size and
+regress, from one control step's frames, the fixture's xy on the table (book: the red book's spine in the
+shuffled row; "on the table": every step of an episode shares one label, so the demos hold as many labels
+as episodes) and its xy relative to the TCP ("from the hand": what a policy servoing to the fixture needs). Training uses the preset's batch size and
 learning rate for --steps steps on all but the last --held-out episodes; the error is then measured on those.
 A policy arriving at the fixture cannot be more precise than its encoder can localise: this bounds it.
 """
@@ -24,19 +24,24 @@ import schema  # noqa: E402
 import visk  # noqa: E402
 from data import sampler as sampling  # noqa: E402
 from data.store import EpisodeStore  # noqa: E402
+from sim.tasks.book import target_spine_xy  # noqa: E402
 
 MODALITIES = "cam,wrist"
 CAMERAS = schema.modality_keys(MODALITIES)
 
 
 def labels(store: EpisodeStore, demos: sampling.Demos) -> dict[str, np.ndarray]:
-    """Per step (m): the fixture's xy on the table, and relative to the TCP."""
+    """Per step (m): the fixture's xy on the table (book: the red book's spine), and relative to the TCP."""
+    def place(config):  # a book configuration holds the row's order, the others the fixture's pose
+        if store.attrs["task"] == "book":
+            return target_spine_xy(config)
+        return config["fixture"]["x"], config["fixture"]["y"]
+
     try:
-        fixture = np.array([[store.meta(i)["info"]["config"]["fixture"][k] for k in ("x", "y")]
-                            for i in range(len(store))])
+        fixture = np.array([place(store.meta(i)["info"]["config"]) for i in range(len(store))])
     except KeyError:
-        raise ValueError(f"{store.path}: its episodes carry no fixture position (info.config.fixture): "
-                         "record them with record.py") from None
+        raise ValueError(f"{store.path}: its episodes carry no fixture position (info.config.fixture) or book "
+                         "order (info.config.order): record them with record.py") from None
     on_table = fixture[demos.episode]
     return {"on the table": on_table, "from the hand": on_table - demos.proprio[:, :2]}
 
@@ -92,7 +97,7 @@ def main(data: Path = typer.Option(..., help="an episode store recorded by recor
     for name, target in targets.items():
         err = fit(demos, target, train, test, visk.PRESETS[preset], steps, seed, desc=name) * 1000
         guess = np.linalg.norm(target[test] - target[train].mean(0), axis=1) * 1000
-        print(f"fixture xy {name}: held-out error median {np.median(err):.1f} mm, 90th pct "
+        print(f"{'red book' if store.attrs['task'] == 'book' else 'fixture'} xy {name}: held-out error median {np.median(err):.1f} mm, 90th pct "
               f"{np.percentile(err, 90):.1f} mm (the training mean as the guess: median {np.median(guess):.1f} mm)",
               flush=True)
 

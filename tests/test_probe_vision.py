@@ -40,6 +40,19 @@ def test_the_encoder_learns_to_read_a_place_the_frames_show(tmp_path):
     assert np.array_equal(once, twice)  # seeded: the same numbers twice
 
 
+def test_a_book_store_is_labelled_with_the_red_books_place(tmp_path):
+    store = EpisodeStore.create(tmp_path / "b.zarr", task="book", sensors=("skin",), camera_hz=10)
+    rng = np.random.default_rng(0)
+    orders = ([0, 1, 2, 3, 4, 5, 6, 7], [7, 6, 5, 4, 3, 2, 1, 0])
+    for i, order in enumerate(orders):
+        store.append_episode(synthetic_episode(store.key_spec, rng, 3), seed=i, success=True,
+                             info={"config": {"order": order, "seed": i}})
+    demos = sampling.load([store], [np.arange(2)], probe_vision.MODALITIES)
+    place = probe_vision.labels(store, demos)["on the table"]
+    assert place[0, 1] < -0.05 < 0.05 < place[-1, 1]  # first in the row from the left, then last
+    assert place[0, 0] == place[-1, 0]  # the spines stand in one line
+
+
 def test_a_store_without_fixture_positions_is_refused_by_name(tmp_path):
     store = EpisodeStore.open(make_store(tmp_path / "s.zarr", 2, with_config=False), mode="r")
     demos = sampling.load([store], [np.arange(2)], probe_vision.MODALITIES)

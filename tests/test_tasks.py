@@ -8,7 +8,7 @@ import pybullet as p
 import pytest
 
 from sim.tasks import TASKS
-from sim.tasks.book import BOOK_DEPTH, BOOK_FRONT, RACK_FRONT, BookTask, tilt
+from sim.tasks.book import BOOK_DEPTH, BOOK_FRONT, RACK_FRONT, BookTask, target_spine_xy, tilt
 from sim.tasks.geom import CHAMFER_SLOPE, MM, ROUND_END, ROUND_RADIUS, Box, chamfer_walls, compound_body, end_profile, \
     grown, rect_minus_holes, rot
 from sim.tasks.plug import CLEARANCE
@@ -270,6 +270,15 @@ def test_book_progress_reports_tilt_and_how_far_the_book_is_out(client):
     p.resetBasePositionAndOrientation(book, (RACK_FRONT - 0.12, 0.0, 0.15), (0, 0, 0, 1), physicsClientId=client)
     assert scene.progress()["out_mm"] == pytest.approx((0.12 - BOOK_DEPTH / 2) / MM, abs=1.0)  # centre 120 mm out
     assert scene.progress()["other_out_mm"] < 0 and scene.progress()["other_tilt_deg"] < 1.0  # the others stand
+
+
+def test_the_red_book_stands_where_its_configuration_says(client):
+    task = BookTask()
+    for config in task.held_out_configs()[:3]:
+        scene = task.spawn(client, config, None)
+        pos = p.getBasePositionAndOrientation(scene.books[scene.target], physicsClientId=client)[0]
+        assert (pos[0] - BOOK_DEPTH / 2, pos[1]) == pytest.approx(target_spine_xy(config), abs=1e-9)
+        p.resetSimulation(physicsClientId=client)
 
 
 def test_book_progress_tells_a_neighbour_pulled_out_instead(client):

@@ -142,16 +142,31 @@ def tilt(client: int, body: int) -> float:
     return angle_deg(rot(pose(client, body)[1])[:, 2], (0, 0, 1))
 
 
+def shelf_ys(books: list[int]) -> tuple[list[float], float]:
+    """Where the books stand, touching from the left bookend: each one's centre y, and the row's right end."""
+    ys, y = [], -rack_length(len(books)) / 2
+    for b in books:
+        t = THICK[b] * MM
+        ys.append(y + t / 2)
+        y += t
+    return ys, y
+
+
+def target_spine_xy(config: dict) -> tuple[float, float]:
+    """Where the red book's spine is on the table (m) in a configuration: what a policy must find."""
+    books = books_for(config, None)
+    return BOOK_FRONT, shelf_ys(books)[0][books.index(TARGET)]
+
+
 def spawn_rack(client: int, books: list[int]) -> RackScene:
     length = rack_length(len(books))
     rack = compound_body(client, rack_boxes(length), (0.0, 0.0, 0.0), friction=RACK_FRICTION)
-    bodies, y = {}, -length / 2
-    for b in books:
-        t = THICK[b] * MM
-        centre = (BOOK_FRONT + BOOK_DEPTH / 2, y + t / 2, BASE + HEIGHT[b] * MM / 2 + 0.2 * MM)
+    ys, y_free = shelf_ys(books)
+    bodies = {}
+    for b, y in zip(books, ys):
+        centre = (BOOK_FRONT + BOOK_DEPTH / 2, y, BASE + HEIGHT[b] * MM / 2 + 0.2 * MM)
         bodies[b] = compound_body(client, book_boxes(b), centre, mass=BOOK_MASS, friction=BOOK_FRICTION)
-        y += t
-    return RackScene(client, rack, bodies, bookend=spawn_bookend(client, y, length))
+    return RackScene(client, rack, bodies, bookend=spawn_bookend(client, y_free, length))
 
 
 def spawn_bookend(client: int, y_free: float, length: float) -> int:

@@ -6,8 +6,10 @@ The vision-side twin of `python -m sim.probe` (which asks whether the skin feels
 ImageEncoder per camera (cam1-3 and wrist, as a `cam,wrist` policy sees them) and a small head learn to
 regress, from one control step's frames, the fixture's xy on the table (book: the red book's spine in the
 shuffled row; "on the table": every step of an episode shares one label, so the demos hold as many labels
-as episodes) and its xy relative to the TCP ("from the hand": what a policy servoing to the fixture needs). Training uses the preset's batch size and
-learning rate for --steps steps on all but the last --held-out episodes; the error is then measured on those.
+as episodes) and its xy relative to the TCP ("from the hand": what a policy servoing to the fixture needs);
+the error is also given on the steps before the hand has left its start, where only the scene tells.
+Training uses the preset's batch size and learning rate for --steps steps on all but the last --held-out
+episodes; the error is then measured on those.
 A policy arriving at the fixture cannot be more precise than its encoder can localise: this bounds it.
 """
 import sys
@@ -28,6 +30,7 @@ from sim.tasks.book import target_spine_xy  # noqa: E402
 
 MODALITIES = "cam,wrist"
 CAMERAS = schema.modality_keys(MODALITIES)
+STILL = 0.01  # m: the hand this near its start, in the plane
 
 
 def labels(store: EpisodeStore, demos: sampling.Demos) -> dict[str, np.ndarray]:
@@ -94,12 +97,21 @@ def main(data: Path = typer.Option(..., help="an episode store recorded by recor
     train, test = np.flatnonzero(~is_test), np.flatnonzero(is_test)
     print(f"{data}: {len(store) - held_out} episodes to fit ({len(train)} steps), {held_out} held out; "
           f"preset {preset}, {steps} steps of {visk.PRESETS[preset].batch_size}")
+    # Later in an episode the hand stands at the target, so the cameras show where it is by where the hand is;
+    # only the steps before the hand has moved say whether the encoder reads the scene itself.
+    first = np.unique(demos.episode, return_index=True)[1]
+    moved = np.linalg.norm(demos.proprio[:, :2] - demos.proprio[first[demos.episode], :2], axis=1)
+    still = moved[test] < STILL
+    what = "red book" if store.attrs["task"] == "book" else "fixture"
     for name, target in targets.items():
         err = fit(demos, target, train, test, visk.PRESETS[preset], steps, seed, desc=name) * 1000
         guess = np.linalg.norm(target[test] - target[train].mean(0), axis=1) * 1000
-        print(f"{'red book' if store.attrs['task'] == 'book' else 'fixture'} xy {name}: held-out error median {np.median(err):.1f} mm, 90th pct "
-              f"{np.percentile(err, 90):.1f} mm (the training mean as the guess: median {np.median(guess):.1f} mm)",
-              flush=True)
+        line = (f"{what} xy {name}: held-out error median {np.median(err):.1f} mm, 90th pct "
+                f"{np.percentile(err, 90):.1f} mm (the training mean as the guess: median {np.median(guess):.1f} mm)")
+        if still.any():
+            line += (f"; before the hand has moved {STILL * 1000:.0f} mm ({still.sum()} steps): median "
+                     f"{np.median(err[still]):.1f} mm (guess {np.median(guess[still]):.1f} mm)")
+        print(line, flush=True)
 
 
 if __name__ == "__main__":

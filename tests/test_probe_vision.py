@@ -68,6 +68,13 @@ def cli() -> typer.Typer:
     return app
 
 
+def test_the_cli_reports_the_error_before_the_hand_has_moved(tmp_path):
+    path = make_store(tmp_path / "s.zarr", 3)  # the hand never moves: every held-out step counts
+    result = CliRunner().invoke(cli(), ["--data", str(path), "--held-out", "1", "--steps", "2"])
+    assert result.exit_code == 0, result.output
+    assert "before the hand has moved 10 mm (12 steps)" in result.output, result.output
+
+
 def test_a_held_out_count_the_store_cannot_give_is_a_usage_error(tmp_path):
     path = make_store(tmp_path / "s.zarr", 3)
     result = CliRunner().invoke(cli(), ["--data", str(path), "--held-out", "3"])

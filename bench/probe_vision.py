@@ -7,7 +7,9 @@ ImageEncoder per camera (cam1-3 and wrist, as a `cam,wrist` policy sees them) an
 regress, from one control step's frames, the fixture's xy on the table (book: the red book's spine in the
 shuffled row; "on the table": every step of an episode shares one label, so the demos hold as many labels
 as episodes) and its xy relative to the TCP ("from the hand": what a policy servoing to the fixture needs);
-the error is also given on the steps before the hand has left its start, where only the scene tells.
+the error is also given on the steps before the hand has left its start, where only the scene tells. Plug, usb
+and card also learn the fixture's yaw relative to the hand's heading, which a card must match to ~2 deg to
+drop into its slot.
 Training uses the preset's batch size and learning rate for --steps steps on all but the last --held-out
 episodes; the error is then measured on those.
 A policy arriving at the fixture cannot be more precise than its encoder can localise: this bounds it.
@@ -27,18 +29,30 @@ import visk  # noqa: E402
 from data import sampler as sampling  # noqa: E402
 from data.store import EpisodeStore  # noqa: E402
 from sim.tasks.book import target_spine_xy  # noqa: E402
+from sim.world import quat_to_matrix, rotvec_to_matrix  # noqa: E402
 
 MODALITIES = "cam,wrist"
 CAMERAS = schema.modality_keys(MODALITIES)
 STILL = 0.01  # m: the hand this near its start, in the plane
 
 
-def labels(store: EpisodeStore, demos: sampling.Demos) -> dict[str, np.ndarray]:
-    """Per step (m): the fixture's xy on the table (book: the red book's spine), and relative to the TCP."""
+def heading(proprio: np.ndarray) -> np.ndarray:
+    """Per step: the TCP x axis's heading in the world xy plane (rad), from the proprio rotation vector."""
+    ref = quat_to_matrix(schema.PROPRIO_REFERENCE_QUAT)
+    r = np.stack([ref @ rotvec_to_matrix(rv) for rv in proprio[:, 3:6]])
+    return np.arctan2(r[:, 1, 0], r[:, 0, 0])
+
+
+def labels(store: EpisodeStore, demos: sampling.Demos) -> dict[str, tuple[np.ndarray, str]]:
+    """Per step: name -> (target, unit): the fixture's xy on the table (book: the red book's spine) and
+    relative to the TCP (m); plug, usb and card also its yaw relative to the hand's heading (rad)."""
+    book = store.attrs["task"] == "book"
+
     def place(config):  # a book configuration holds the row's order, the others the fixture's pose
-        if store.attrs["task"] == "book":
-            return target_spine_xy(config)
-        return config["fixture"]["x"], config["fixture"]["y"]
+        if book:
+            return (*target_spine_xy(config), 0.0)
+        f = config["fixture"]
+        return f["x"], f["y"], np.radians(f["yaw_deg"])
 
     try:
         fixture = np.array([place(store.meta(i)["info"]["config"]) for i in range(len(store))])
@@ -46,19 +60,23 @@ def labels(store: EpisodeStore, demos: sampling.Demos) -> dict[str, np.ndarray]:
         raise ValueError(f"{store.path}: its episodes carry no fixture position (info.config.fixture) or book "
                          "order (info.config.order): record them with record.py") from None
     on_table = fixture[demos.episode]
-    return {"on the table": on_table, "from the hand": on_table - demos.proprio[:, :2]}
+    out = {"xy on the table": (on_table[:, :2], "m"), "xy from the hand": (on_table[:, :2] - demos.proprio[:, :2], "m")}
+    if not book:
+        turn = np.angle(np.exp(1j * (on_table[:, 2] - heading(demos.proprio))))  # wrapped to (-pi, pi]
+        out["yaw from the hand"] = (turn[:, None], "rad")
+    return out
 
 
 def fit(demos: sampling.Demos, target: np.ndarray, train: np.ndarray, test: np.ndarray, preset: visk.Preset,
         steps: int, seed: int, desc: str = "fit") -> np.ndarray:
-    """Train encoders + head on rows `train` to regress target; return the error (m) on rows `test`."""
+    """Train encoders + head on rows `train` to regress target (N, D); return the error (its units) on rows `test`."""
     torch.manual_seed(seed)
     rng = np.random.default_rng(seed)
     y = torch.tensor(target, dtype=torch.float32)
     mean, std = y[train].mean(0), y[train].std(0) + 1e-6
     encoders = nn.ModuleList(visk.ImageEncoder(preset) for _ in CAMERAS)
     head = nn.Sequential(nn.Linear(len(CAMERAS) * preset.token, preset.head_hidden), nn.ReLU(),
-                         nn.Linear(preset.head_hidden, 2))
+                         nn.Linear(preset.head_hidden, target.shape[1]))
     params = [*encoders.parameters(), *head.parameters()]
     opt = torch.optim.AdamW(params, lr=preset.lr, weight_decay=preset.weight_decay)
 
@@ -103,14 +121,16 @@ def main(data: Path = typer.Option(..., help="an episode store recorded by recor
     moved = np.linalg.norm(demos.proprio[:, :2] - demos.proprio[first[demos.episode], :2], axis=1)
     still = moved[test] < STILL
     what = "red book" if store.attrs["task"] == "book" else "fixture"
-    for name, target in targets.items():
-        err = fit(demos, target, train, test, visk.PRESETS[preset], steps, seed, desc=name) * 1000
-        guess = np.linalg.norm(target[test] - target[train].mean(0), axis=1) * 1000
-        line = (f"{what} xy {name}: held-out error median {np.median(err):.1f} mm, 90th pct "
-                f"{np.percentile(err, 90):.1f} mm (the training mean as the guess: median {np.median(guess):.1f} mm)")
+    for name, (target, unit) in targets.items():
+        scale, shown = (1000, "mm") if unit == "m" else (np.degrees(1), "deg")
+        err = fit(demos, target, train, test, visk.PRESETS[preset], steps, seed, desc=name) * scale
+        guess = np.linalg.norm(target[test] - target[train].mean(0), axis=1) * scale
+        line = (f"{what} {name}: held-out error median {np.median(err):.1f} {shown}, 90th pct "
+                f"{np.percentile(err, 90):.1f} {shown} (the training mean as the guess: median "
+                f"{np.median(guess):.1f} {shown})")
         if still.any():
             line += (f"; before the hand has moved {STILL * 1000:.0f} mm ({still.sum()} steps): median "
-                     f"{np.median(err[still]):.1f} mm (guess {np.median(guess[still]):.1f} mm)")
+                     f"{np.median(err[still]):.1f} {shown} (guess {np.median(guess[still]):.1f} {shown})")
         print(line, flush=True)
 
 

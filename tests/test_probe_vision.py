@@ -6,10 +6,12 @@ import pytest
 import typer
 from typer.testing import CliRunner
 
+import schema
 import visk
 from bench import probe_vision
 from data import sampler as sampling
 from data.store import EpisodeStore
+from sim.world import matrix_to_rotvec, quat_to_matrix, rotvec_to_matrix
 from tests.test_train import synthetic_episode
 
 
@@ -29,7 +31,7 @@ def make_store(path, episodes, with_config=True):
 def test_the_encoder_learns_to_read_a_place_the_frames_show(tmp_path):
     store = EpisodeStore.open(make_store(tmp_path / "s.zarr", 24), mode="r")
     demos = sampling.load([store], [np.arange(24)], probe_vision.MODALITIES)
-    target = probe_vision.labels(store, demos)["on the table"]
+    target = probe_vision.labels(store, demos)["xy on the table"][0]
     test = np.flatnonzero(demos.episode >= 18)
     train = np.flatnonzero(demos.episode < 18)
     small = dataclasses.replace(visk.PRESETS["quick"], batch_size=8, lr=1e-3)
@@ -40,6 +42,21 @@ def test_the_encoder_learns_to_read_a_place_the_frames_show(tmp_path):
     assert np.array_equal(once, twice)  # seeded: the same numbers twice
 
 
+def test_the_yaw_label_is_the_fixtures_yaw_less_the_hands_turn(tmp_path):
+    store = EpisodeStore.create(tmp_path / "y.zarr", task="card", sensors=("skin",), camera_hz=10)
+    rng = np.random.default_rng(0)
+    ep = synthetic_episode(store.key_spec, rng, 2)
+    ref = quat_to_matrix(schema.PROPRIO_REFERENCE_QUAT)
+    turned = ref.T @ rotvec_to_matrix([0.0, 0.0, np.radians(20.0)]) @ ref  # the hand turned 20 deg about world z
+    ep["proprio"][:, 3:6] = [np.zeros(3), matrix_to_rotvec(turned)]
+    store.append_episode(ep, seed=0, success=True, info={"config": {"fixture": {"x": 0.5, "y": 0.0, "yaw_deg": 5.0}}})
+    demos = sampling.load([store], [np.arange(1)], probe_vision.MODALITIES)
+    yaw, unit = probe_vision.labels(store, demos)["yaw from the hand"]
+    assert unit == "rad"
+    assert np.degrees(yaw[0, 0] - yaw[1, 0]) == pytest.approx(20.0, abs=1e-3)  # 5 deg off the heading, then -15
+    assert np.degrees(yaw[0, 0]) == pytest.approx(5.0, abs=1e-3)  # the reference heading is world x
+
+
 def test_a_book_store_is_labelled_with_the_red_books_place(tmp_path):
     store = EpisodeStore.create(tmp_path / "b.zarr", task="book", sensors=("skin",), camera_hz=10)
     rng = np.random.default_rng(0)
@@ -48,7 +65,7 @@ def test_a_book_store_is_labelled_with_the_red_books_place(tmp_path):
         store.append_episode(synthetic_episode(store.key_spec, rng, 3), seed=i, success=True,
                              info={"config": {"order": order, "seed": i}})
     demos = sampling.load([store], [np.arange(2)], probe_vision.MODALITIES)
-    place = probe_vision.labels(store, demos)["on the table"]
+    place = probe_vision.labels(store, demos)["xy on the table"][0]
     assert place[0, 1] < -0.05 < 0.05 < place[-1, 1]  # first in the row from the left, then last
     assert place[0, 0] == place[-1, 0]  # the spines stand in one line
 

@@ -29,11 +29,11 @@ def card_env():
     env.close()
 
 
-@pytest.mark.parametrize("index, felt_for_slot", [(7, False), (8, True)])
+@pytest.mark.parametrize("index, felt_for_slot", [(0, False), (8, True)])
 def test_card_expert_swipes_held_out_readers(card_env, index, felt_for_slot):
     success, failure, phases = run_episode(card_env, card_env.task.held_out_configs()[index], seed=index)
     assert success and failure is None, (failure, phases)
-    # 7: this seed's estimate drops the card straight into the slot; 8: it lands on a wall top, and the
+    # 0: this seed's estimate drops the card straight into the slot; 8: it lands on a wall top, and the
     # sideways sweep under a light press finds the slot
     expected = ["approach", "descend", "search", "insert", "swipe"] if felt_for_slot else \
         ["approach", "descend", "insert", "swipe"]

@@ -44,6 +44,11 @@ YIELD = 0.1 * MM  # sideways lag tolerated before the expert gives way to a wall
 YAW_GAIN = np.radians(0.05)  # rad per control step per mm of shift
 YAW_DEAD = 1.0  # mm
 YAW_MAX = np.radians(0.3)  # rad per control step
+# The hand turns by a share of the yaw still to turn each step, not at full rate until done: the turn then
+# lasts most of the approach, so the demos show a hand turning by what is left wherever it is. Turned at full
+# rate in the first few steps and never again, they taught no correction late in the approach, and the
+# policies reached the reader 60-70 % of the way turned (median 9 deg off where the slot needs ~2).
+TURN_GAIN = 0.1  # of the remaining yaw error per control step
 TURN_STEP = 0.03  # rad per control step (0.3 rad/s)
 TURNED = np.radians(0.2)  # yaw error at which the approach counts as turned
 
@@ -112,7 +117,7 @@ class CardExpert(Expert):
         return perturb_direction(step_toward(current, goal, speed), self.rng, self.params.perturb_deg)
 
     def _turn(self, w) -> float:
-        return float(np.clip(wrap(self.yaw + np.pi / 2 - tcp_yaw(w)), -TURN_STEP, TURN_STEP))
+        return float(np.clip(TURN_GAIN * wrap(self.yaw + np.pi / 2 - tcp_yaw(w)), -TURN_STEP, TURN_STEP))
 
     def _touched(self, w) -> bool:
         if not self.touch:

@@ -28,6 +28,7 @@ import schema  # noqa: E402
 import visk  # noqa: E402
 from data import sampler as sampling  # noqa: E402
 from data.store import EpisodeStore  # noqa: E402
+from sim.experts.feel import wrap  # noqa: E402
 from sim.tasks.book import target_spine_xy  # noqa: E402
 from sim.world import quat_to_matrix, rotvec_to_matrix  # noqa: E402
 
@@ -62,8 +63,7 @@ def labels(store: EpisodeStore, demos: sampling.Demos) -> dict[str, tuple[np.nda
     on_table = fixture[demos.episode]
     out = {"xy on the table": (on_table[:, :2], "m"), "xy from the hand": (on_table[:, :2] - demos.proprio[:, :2], "m")}
     if not book:
-        turn = np.angle(np.exp(1j * (on_table[:, 2] - heading(demos.proprio))))  # wrapped to (-pi, pi]
-        out["yaw from the hand"] = (turn[:, None], "rad")
+        out["yaw from the hand"] = (wrap(on_table[:, 2] - heading(demos.proprio))[:, None], "rad")
     return out
 
 

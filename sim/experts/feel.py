@@ -56,5 +56,6 @@ def tcp_yaw(world) -> float:
     return float(np.arctan2(r[1, 0], r[0, 0]))
 
 
-def wrap(angle: float) -> float:
-    return float((angle + np.pi) % (2 * np.pi) - np.pi)
+def wrap(angle):
+    """Angle(s) in rad wrapped to [-pi, pi); a float in, a float out, an array in, an array out."""
+    return (angle + np.pi) % (2 * np.pi) - np.pi

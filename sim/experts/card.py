@@ -47,7 +47,7 @@ YAW_MAX = np.radians(0.3)  # rad per control step
 # The hand turns by a share of the yaw still to turn each step, not at full rate until done: the turn then
 # lasts most of the approach, so the demos show a hand turning by what is left wherever it is. Turned at full
 # rate in the first few steps and never again, they taught no correction late in the approach (the policies
-# reached the reader with 60-80 % of the start's yaw error left, ~9 deg where the slot takes 2-3; they still
+# reached the reader with 61-82 % of the start's yaw error left, 9-10 deg where the slot takes 2-3; they still
 # do with this turn: RESULTS.md, first section).
 TURN_GAIN = 0.1  # of the remaining yaw error per control step
 TURN_STEP = 0.03  # rad per control step (0.3 rad/s)

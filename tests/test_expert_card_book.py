@@ -33,11 +33,28 @@ def card_env():
 def test_card_expert_swipes_held_out_readers(card_env, index, felt_for_slot):
     success, failure, phases = run_episode(card_env, card_env.task.held_out_configs()[index], seed=index)
     assert success and failure is None, (failure, phases)
-    # 0: this seed's estimate drops the card straight into the slot; 8: it lands on a wall top, and the
-    # sideways sweep under a light press finds the slot
-    expected = ["approach", "descend", "search", "insert", "swipe"] if felt_for_slot else \
-        ["approach", "descend", "insert", "swipe"]
-    assert phases[:len(expected)] == expected
+    # 0: this seed's estimate drops the card straight into the slot; 8: it lands on a slope or a wall top, and
+    # the sideways sweep under a light press finds the slot
+    assert phases[:2] == ["approach", "descend"] and phases[-2:] == ["insert", "swipe"]
+    assert ("search" in phases) == felt_for_slot
+
+
+@pytest.mark.parametrize("touch", [True, False])
+def test_card_touch_turns_a_misjudged_yaw_into_line(card_env, touch):
+    """Lowered 6 deg off the slot's line, the card wedges between the slopes: felt, the walls' moment turns the
+    hand into line and the swipe succeeds; not felt, the swipe runs along the wrong line and fails."""
+    config = card_env.task.sample_config(np.random.default_rng(100))
+    obs, info = card_env.reset(config, seed=100)
+    expert = make_expert(card_env, seed=100, touch=touch, perception_yaw_deg=0.0)
+    expert.reset(obs, info)
+    expert._set_yaw(expert.yaw - np.radians(6.0))
+    for _ in range(card_env.task.max_steps):
+        obs, _, terminated, truncated, info = card_env.step(expert.act(obs))
+        if terminated or truncated:
+            break
+    assert info["success"] == touch, info
+    off = abs(np.degrees(expert.yaw) - config["fixture"]["yaw_deg"])
+    assert (off < 1.5) if touch else (off == pytest.approx(6.0)), off
 
 
 def test_card_perception_error_is_seeded_and_bounded(card_env):

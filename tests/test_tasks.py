@@ -219,7 +219,7 @@ def test_measure_gives_the_pins_offset_from_their_holes_in_the_fixture_plane(nam
 
 def test_card_swipe_check():
     assert card_trial(0.5 * MM, 0.0, **CAREFUL)["ok"]
-    missed = card_trial(2.0 * MM, 0.0, 80.0, None)  # pressed hard on the wall top and swiped along it
+    missed = card_trial(8.0 * MM, 0.0, 80.0, None)  # pressed hard on the wall top beyond the slope, swiped along it
     assert not missed["ok"] and not missed["entered"]
 
 

@@ -1,7 +1,7 @@
 """The card-swiping expert: approach the reader, touch down, find the slot by feel, touch its floor, swipe.
 
-The slot leaves 1 mm a side and the reader's pose is seen to a few millimetres (yaw to ~1 deg), so the card
-edge usually lands on a wall top first. With touch, the expert lowers only the card's last ~18 mm over the
+The slot leaves 1 mm a side and the reader's pose is seen to a few millimetres and its yaw to a few degrees, so
+the card edge usually lands on the slopes into the slot or on a wall top first. With touch, the expert lowers only the card's last ~18 mm over the
 slot's open end (yaw-tolerant), feels the landing (pad shear, the arm's lag), slides sideways along the wall
 top under a light press until the edge drops in, touches the slot floor, and swipes through the read head a
 little above the floor: it gives way sideways when a wall pushes back and turns the hand against the yaw
@@ -14,8 +14,8 @@ import numpy as np
 
 from sim.experts.common import Expert, perturb_direction, step_toward
 from sim.experts.feel import lag, read_pad, tcp_yaw, wrap
-from sim.tasks.card import CARD, FLOOR, GRIP_BELOW_TOP, SWIPE, TOP
-from sim.tasks.geom import MM
+from sim.tasks.card import CARD, FLOOR, GRIP_BELOW_TOP, SLOT_CHAMFER, SWIPE, TOP
+from sim.tasks.geom import CHAMFER_SLOPE, MM
 
 EDGE = CARD[1] - GRIP_BELOW_TOP  # the card's bottom edge below the TCP (nominal grasp)
 HOVER = 15 * MM  # approach height of the edge over the estimated reader top
@@ -34,7 +34,9 @@ SWEEP = (8 * MM, -8 * MM)  # sideways offsets visited in turn: over 3 sigma of t
 CAUGHT = 0.3 * MM  # sideways lag while sweeping: the edge is caught (pulling on would wedge it by friction)
 SWEEP_SPEED = 0.003  # m/s along the wall top: a 2 deg yaw error leaves ~1.3 mm of free width, passed in 0.4 s
 STALL = 5  # control steps blocked without sinking: resting on the floor
-SNAG_DEPTH = 4 * MM  # snags at the slot's mouth were felt within ~1 mm of the touch height
+# Snags at the slot's mouth: felt within ~1 mm of the touch height on flat wall tops; a card turned against
+# the slopes wedges where they meet the slot, their drop lower (it read as the floor, and the swipe ran too high).
+SNAG_DEPTH = SLOT_CHAMFER * CHAMFER_SLOPE + 2 * MM
 FLOOR_CLEARANCE = 2.5 * MM  # swipe this far above the felt floor
 SWIPE_SPEED = 0.02  # m/s
 YIELD = 0.1 * MM  # sideways lag tolerated before the expert gives way to a wall
@@ -52,11 +54,14 @@ YAW_MAX = np.radians(0.3)  # rad per control step
 TURN_GAIN = 0.1  # of the remaining yaw error per control step
 TURN_STEP = 0.03  # rad per control step (0.3 rad/s)
 TURNED = np.radians(0.2)  # yaw error at which the approach counts as turned
+# A person sees a reader's yaw to a few degrees, not to the 1 deg the experts share: at 1 deg the demos seldom
+# showed the walls turning a card, and the policies reach the reader a median 9-10 deg off (RESULTS.md).
+SEEN_YAW_DEG = 4.0
 
 
 class CardExpert(Expert):
     def __init__(self, env, seed: int = 0, touch: bool = True, **params):
-        super().__init__(env, seed, touch, **params)
+        super().__init__(env, seed, touch, **{"perception_yaw_deg": SEEN_YAW_DEG, **params})
         self.rng = np.random.default_rng(seed)
         self.phase = "idle"
 
@@ -103,8 +108,8 @@ class CardExpert(Expert):
             move, turn = self._descend(w, here, base), self._turn(w)
         elif self.phase == "search":
             move = self._search(w, tcp, target)
-        elif self.phase == "insert":
-            move = self._insert(w, tcp, target)
+        elif self.phase == "insert":  # a card wedged between the slopes turns the hand too
+            move, turn = self._insert(w, tcp, target), self._align(w)
         elif self.phase in ("swipe", "return"):
             move, turn = self._swipe(w, here, base), self._align(w)
         self.plan = self.plan + move

@@ -13,8 +13,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from sim.tasks.geom import DARK, METAL, MM, Box, angle_deg, box_between, box_corners, compound_body, penetration, \
-    pose, rot, to_local, to_world, touching
+from sim.tasks.geom import CHAMFER_SLOPE, DARK, METAL, MM, Box, Hexa, angle_deg, box_between, box_corners, \
+    compound_body, penetration, pose, rot, to_local, to_world, touching
 from sim.tasks.held import JAM_TILT_DEG, HeldObjectTask, dropped, fixture_pose, place_held
 
 CARD = (85.6 * MM, 54.0 * MM)  # length (x), height (z)
@@ -24,6 +24,10 @@ SLOT_HALF_LENGTH = 55 * MM
 TOP, FLOOR = 40 * MM, 24 * MM  # reader top; slot floor (16 mm deep)
 IN_SLOT_DEPTH = 6 * MM  # bottom edge at least this far below the top counts as in the slot
 SWIPE = 25 * MM  # the card centre must pass from -SWIPE to +SWIPE (or back) along the slot in one stretch
+# The wall tops slope into the slot along its length (a lead-in, as on the plug strip and the usb hub): a card
+# lowered a few degrees off the slot's line lands on the slopes, not on a flat wall top, and the slopes' push
+# on its two ends turns it in the pinch, a moment the pad feels and vision does not see.
+SLOT_CHAMFER = 4.5 * MM
 
 # colour, collision thickness, seen thickness, embossed digits on the skin side, mass (kg).
 # The masses are ~6x a real card's 5 g: pinched between 30 g fingertips and pressed on the slot floor at the
@@ -50,13 +54,21 @@ def card_boxes(variation):
     return boxes, core
 
 
-def reader_boxes() -> list[Box]:
-    w, L = 20 * MM, SLOT_HALF_LENGTH
-    return [box_between((-w, -L, 0.0), (-SLOT_HALF, L, TOP), DARK),
-            box_between((SLOT_HALF, -L, 0.0), (w, L, TOP), DARK),
-            box_between((-SLOT_HALF, -L, 0.0), (SLOT_HALF, L, FLOOR), DARK),
-            # the read head, set flush into the wall at the slot's middle: seen, not felt
-            box_between((SLOT_HALF, -5 * MM, 28 * MM), (SLOT_HALF + 1 * MM, 5 * MM, 36 * MM), METAL, collide=False)]
+def reader_boxes() -> list[Box | Hexa]:
+    w, L, c = 20 * MM, SLOT_HALF_LENGTH, SLOT_CHAMFER
+    slope_top = TOP - c * CHAMFER_SLOPE  # where each slope meets the slot's straight wall
+    boxes = [box_between((-w, -L, 0.0), (-SLOT_HALF - c, L, TOP), DARK),
+             box_between((SLOT_HALF + c, -L, 0.0), (w, L, TOP), DARK),
+             box_between((-SLOT_HALF, -L, 0.0), (SLOT_HALF, L, FLOOR), DARK),
+             # the read head, set flush into the wall at the slot's middle: seen, not felt
+             box_between((SLOT_HALF, -5 * MM, 28 * MM), (SLOT_HALF + 1 * MM, 5 * MM, 34 * MM), METAL, collide=False)]
+    for inner, outer in ((SLOT_HALF, SLOT_HALF + c), (-SLOT_HALF, -SLOT_HALF - c)):
+        plan = [(inner, -L), (outer, -L), (outer, L), (inner, L)]
+        if inner < 0:  # keep the quads counter-clockwise seen from above
+            plan = plan[::-1]
+        tops = [slope_top if x == inner else TOP for x, _ in plan]
+        boxes.append(Hexa(tuple((x, y, 0.0) for x, y in plan), tuple((x, y, z) for (x, y), z in zip(plan, tops)), DARK))
+    return boxes
 
 
 @dataclass

@@ -169,14 +169,15 @@ def seam_report(task, variation=None) -> None:
 
 
 def card_report(variation=None) -> None:
-    print("card: 3 mm core in a 5 mm slot (1 mm a side); lowered then swiped 70 mm, careful = 12 N, <= 1.5 mm ahead")
-    for e in (0.0, 0.5, 0.9, 1.2, 1.5, 2.0, 3.0):
+    print("card: 3 mm core in a 5 mm slot (1 mm a side) under 4.5 mm slopes; lowered then swiped 70 mm, careful = 12 N,"
+          " <= 1.5 mm ahead")
+    for e in (0.0, 1.0, 2.0, 3.0, 4.0, 5.0, 6.0, 8.0):
         m = card_trial(e * MM, 0.0, **CAREFUL, variation=variation)
         print(f"  careful  across error {e:4.2f} mm: entered {m['entered']!s:5}  {fmt(m)}")
-    for yaw in (0.5, 1.0, 1.5, 2.5, 4.0):
+    for yaw in (0.5, 1.0, 1.5, 2.5, 4.0, -4.0, 8.0):
         m = card_trial(0.0, yaw, **CAREFUL, variation=variation)
         print(f"  careful  yaw error {yaw:4.1f} deg  : entered {m['entered']!s:5}  {fmt(m)}")
-    for e in (1.5, 3.0):
+    for e in (3.0, 8.0):
         for force in (30.0, 80.0):
             m = card_trial(e * MM, 0.0, force, None, variation)
             print(f"  {force:3.0f} N forced across error {e:4.2f} mm: entered {m['entered']!s:5}  {fmt(m)}")

@@ -60,7 +60,7 @@ def reader_boxes() -> list[Box | Hexa]:
     boxes = [box_between((-w, -L, 0.0), (-SLOT_HALF - c, L, TOP), DARK),
              box_between((SLOT_HALF + c, -L, 0.0), (w, L, TOP), DARK),
              box_between((-SLOT_HALF, -L, 0.0), (SLOT_HALF, L, FLOOR), DARK),
-             # the read head, set flush into the wall at the slot's middle: seen, not felt
+             # the read head, set flush into the wall at the slot's middle, below the slope: seen, not felt
              box_between((SLOT_HALF, -5 * MM, 28 * MM), (SLOT_HALF + 1 * MM, 5 * MM, 34 * MM), METAL, collide=False)]
     for inner, outer in ((SLOT_HALF, SLOT_HALF + c), (-SLOT_HALF, -SLOT_HALF - c)):
         plan = [(inner, -L), (outer, -L), (outer, L), (inner, L)]

@@ -17,7 +17,7 @@ import numpy as np
 import pybullet as p
 
 from schema import PHYSICS_HZ
-from sim.tasks.card import FLOOR, SWIPE, TOP as READER_TOP, CardTask, card_boxes
+from sim.tasks.card import FLOOR, SLOT_CHAMFER, SWIPE, TOP as READER_TOP, CardTask, card_boxes
 from sim.tasks.geom import MM, box_corners, rect_centres, rot, yaw_quat
 from sim.tasks.held import start_quat
 from sim.tasks.standin import FloatingGrip, physics, push, step
@@ -169,8 +169,8 @@ def seam_report(task, variation=None) -> None:
 
 
 def card_report(variation=None) -> None:
-    print("card: 3 mm core in a 5 mm slot (1 mm a side) under 4.5 mm slopes; lowered then swiped 70 mm, careful = 12 N,"
-          " <= 1.5 mm ahead")
+    print(f"card: 3 mm core in a 5 mm slot (1 mm a side) under {SLOT_CHAMFER / MM:.1f} mm slopes; lowered then swiped"
+          " 70 mm, careful = 12 N, <= 1.5 mm ahead")
     for e in (0.0, 1.0, 2.0, 3.0, 4.0, 5.0, 6.0, 8.0):
         m = card_trial(e * MM, 0.0, **CAREFUL, variation=variation)
         print(f"  careful  across error {e:4.2f} mm: entered {m['entered']!s:5}  {fmt(m)}")

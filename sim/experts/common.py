@@ -16,7 +16,7 @@ from schema import CONTROL_HZ
 @dataclass(frozen=True)
 class ExpertParams:
     perception_mm: float = 2.5  # std of the person's estimate of the target position, per axis (mm)
-    perception_yaw_deg: float = 1.0  # std of the yaw estimate (deg)
+    perception_yaw_deg: float = 1.0  # std of the yaw estimate (deg; the card expert's own: SEEN_YAW_DEG)
     perturb_deg: float = 20.0  # the commanded velocity's direction is rotated by U(-a, a) (paper III-A)
     approach_speed: float = 0.05  # m/s in free space
     contact_speed: float = 0.01  # m/s near and in contact

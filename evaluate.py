@@ -389,7 +389,7 @@ def bar_chart(cells: dict, path: Path) -> None:
 
     rows = sorted({k[:2] for k in cells}, key=lambda k: (TACTILE_ROWS.index(k[0]), k[1]))
     tasks = [t for t in schema.TASKS if any(k[2] == t for k in cells)]
-    fig, ax = plt.subplots(figsize=(2 + 1.8 * len(tasks), 3.5))
+    fig, ax = plt.subplots(figsize=(1 + 1.8 * len(tasks), 3.5))
     width = 0.8 / max(len(rows), 1)
     for i, (tactile, mods) in enumerate(rows):
         vals = [cells.get((tactile, mods, t), []) for t in tasks]
@@ -399,10 +399,9 @@ def bar_chart(cells: dict, path: Path) -> None:
     ax.set_xticks(np.arange(len(tasks)) + width * (len(rows) - 1) / 2, tasks)
     ax.set_ylabel("successes / 10 (held-out)")
     ax.set_ylim(0, 10)
-    ax.legend(fontsize=7, ncol=2)
-    fig.tight_layout()
+    ax.legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.01, 1))  # beside the axes: never over a bar
     path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=120)
+    fig.savefig(path, dpi=120, bbox_inches="tight")
     plt.close(fig)
 
 

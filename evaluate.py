@@ -56,6 +56,14 @@ PAPER_TABLE_I = {  # the paper's Table I, successes out of 10 (mean, std over 3 
     ("digit", "cam"): ((2.3, 0.5), (0.0, 0.0), None, None),
     ("digit", "cam,wrist"): ((1.6, 1.5), (0.3, 0.5), None, None),
 }
+PAPER_TABLE_II = {  # the paper's Table II, (vision-only, ViSk) out of 10, its best ViSk seed and that seed's
+    # vision-only policy; our names for its variations: usb color/type = cable, color/size = stick2; card
+    # color/texture = embossed, color/thickness = thin
+    "plug": {"in-domain": (5, 8), "ground-pin": (1, 6), "shape": (2, 6), "size": (4, 6), "color": (1, 1)},
+    "usb": {"in-domain": (4, 7), "cable": (1, 5), "stick2": (2, 4)},
+    "card": {"in-domain": (5, 9), "color": (3, 8), "embossed": (3, 6), "thin": (1, 7)},
+    "book": {"in-domain": (4, 7), "5-books": (2, 3), "11-books": (4, 6)},
+}
 
 
 # --- one rollout --------------------------------------------------------------------------
@@ -188,6 +196,14 @@ def checkpoint_info(ckpt: Path) -> dict:
             "freeze_skin": bool(run.get("freeze_skin"))}
 
 
+def result_name(variation=None, configs="held-out", config_seed=0, skin_instance=0, ablate_skin=False,
+                ensemble_k=None) -> str:
+    """The file name (no .json) under RUN/eval/ of an evaluation with these options."""
+    return "-".join([variation or "in-domain", configs] + ([f"s{config_seed}"] if configs == "random" else [])
+                    + [f"skin{skin_instance}"] + (["ablate-skin"] if ablate_skin else [])
+                    + ([f"k{ensemble_k:g}"] if ensemble_k is not None else []))
+
+
 @app.command()
 def run(
     ckpt: Path = typer.Option(..., help="a run folder (uses checkpoints/last.pt) or a .pt file"),
@@ -229,9 +245,7 @@ def run(
                                  param_hint="--episodes")
     skin_instance = NEW_SKIN_TASKS.get(task, 0) if skin_instance is None else skin_instance
     out_dir = Path(info["run_dir"]) / "eval"
-    name = name or "-".join([variation or "in-domain", configs] + ([f"s{config_seed}"] if configs == "random" else [])
-                            + [f"skin{skin_instance}"] + (["ablate-skin"] if ablate_skin else [])
-                            + ([f"k{ensemble_k:g}"] if ensemble_k is not None else []))
+    name = name or result_name(variation, configs, config_seed, skin_instance, ablate_skin, ensemble_k)
     jobs = [{"ckpt": info["path"], "task": task, "sensors": info["sensors"], "variation": variation,
              "skin_instance": skin_instance, "config_id": cid, "config": cfg,
              "max_steps": max_steps or TASKS[task].max_steps, "ablate_skin": ablate_skin, "ensemble_k": ensemble_k,
@@ -327,18 +341,25 @@ def table_one(results: list[dict]) -> tuple[str, dict]:
 
 
 def table_two(results: list[dict]) -> str:
-    """Table II: each variation, tactile policy vs the matching vision-only one."""
+    """Table II: each row of policies evaluated on variations, in-domain and on each variation, the vision-only
+    policies against the skin ones of the same modalities (mean over seeds), the paper's numbers beside."""
     cells: dict[tuple, list[float]] = {}
     for r in results:
-        if r["configs"] == "held-out" and not diagnostic(r):
-            cells.setdefault((r["task"], r["variation"] or "in-domain", r["tactile"]), []).append(out_of_10(r))
-    variations = sorted({k[:2] for k in cells if k[1] != "in-domain"})
-    if not variations:
+        if r["configs"] == "held-out" and not diagnostic(r) and r["tactile"] != "digit":
+            mods = ",".join(m for m in r["modalities"] if m != "skin")
+            cells.setdefault((r["task"], mods, r["variation"] or "in-domain", r["tactile"]), []).append(out_of_10(r))
+    rows = {k[:2] for k in cells if k[2] != "in-domain"}
+    if not rows:
         return ""
-    lines = ["| task | variation | vision-only | ViSk |", "|---|---|---|---|"]
-    for task, var in variations:
-        lines.append(f"| {task} | {var} | {cell(cells.get((task, var, 'none'), []))} | "
-                     f"{cell(cells.get((task, var, 'skin'), []))} |")
+    lines = ["| task | modalities | variation | vision-only | ViSk | vision-only (paper) | ViSk (paper) |",
+             "|---|---|---|---|---|---|---|"]
+    for task, mods in sorted(rows, key=lambda k: (schema.TASKS.index(k[0]), k[1])):
+        paper = PAPER_TABLE_II[task]
+        found = {k[2] for k in cells if k[:2] == (task, mods)}
+        for var in [v for v in paper if v in found] + sorted(found - set(paper)):
+            ref = [f"{n}/10" for n in paper[var]] if var in paper else ["-", "-"]
+            lines.append(f"| {task} | {mods} | {var} | {cell(cells.get((task, mods, var, 'none'), []))} | "
+                         f"{cell(cells.get((task, mods, var, 'skin'), []))} | {ref[0]} | {ref[1]} |")
     return "\n".join(lines)
 
 
@@ -493,6 +514,8 @@ def reproduce(
     preset: str = typer.Option(None, help="model preset [default paper; quick: quick]"),
     workers: int = typer.Option(2, help="processes for recording and evaluation"),
     root: Path = typer.Option(Path("outputs/reproduce"), help="where demos, runs and tables go"),
+    variations: bool = typer.Option(False, help="also evaluate every run on each of its task's variations "
+                                    "(Table II); narrow the rows with --rows, e.g. 'cam,wrist;cam,wrist,skin'"),
 ):
     """record -> train -> evaluate -> table for a scope; rerun to resume (finished stages are skipped)."""
     scope = dict(QUICK_SCOPE) if quick else {"tasks": list(schema.TASKS), "rows": FULL_ROWS, "seeds": 3, "preset": "paper"}
@@ -510,6 +533,8 @@ def reproduce(
             schema.parse_modalities(r)
         except ValueError as e:
             raise typer.BadParameter(f"row {r!r}: {e}", param_hint="--rows")
+    from sim.tasks import TASKS
+
     tic, run_dirs = time.time(), []
     for task in scope["tasks"]:
         task_rows = scope["rows"] + (DIGIT_ROWS if not quick and not rows and task in ("plug", "usb") else [])
@@ -523,14 +548,18 @@ def reproduce(
             for seed in range(scope["seeds"]):
                 run_dir = root / "runs" / f"{task}_{'-'.join(mods)}_{scope['preset']}_s{seed}"
                 run_dirs.append(run_dir)
-                result = run_dir / "eval" / f"in-domain-held-out-skin{NEW_SKIN_TASKS.get(task, 0)}.json"
-                if result.exists():  # evaluated, so trained too: do not even reload its demos
-                    continue
-                stage(["train.py", "--data", str(store), "--modalities", ",".join(mods), "--preset", scope["preset"],
-                       "--seed", str(seed), "--out", str(run_dir)] + (["--resume"] if run_dir.exists() else []),
-                      f"train {run_dir.name}")
-                stage(["evaluate.py", "run", "--ckpt", str(run_dir), "--workers", str(workers)],
-                      f"evaluate {run_dir.name}")
+                skin = NEW_SKIN_TASKS.get(task, 0)
+                if not (run_dir / "eval" / f"{result_name(skin_instance=skin)}.json").exists():
+                    # (evaluated means trained too: a finished run does not even reload its demos)
+                    stage(["train.py", "--data", str(store), "--modalities", ",".join(mods), "--preset",
+                           scope["preset"], "--seed", str(seed), "--out", str(run_dir)]
+                          + (["--resume"] if run_dir.exists() else []), f"train {run_dir.name}")
+                    stage(["evaluate.py", "run", "--ckpt", str(run_dir), "--workers", str(workers)],
+                          f"evaluate {run_dir.name}")
+                for v in TASKS[task].variations if variations else ():
+                    if not (run_dir / "eval" / f"{result_name(v, skin_instance=skin)}.json").exists():
+                        stage(["evaluate.py", "run", "--ckpt", str(run_dir), "--variation", v, "--workers",
+                               str(workers)], f"evaluate {run_dir.name} on {v}")
     stage(["evaluate.py", "table", *map(str, run_dirs), "--plot", str(root / "table1.png")], "table")
     print(f"reproduce finished in {(time.time() - tic) / 60:.1f} min; outputs under {root}")
 

@@ -44,11 +44,39 @@ def test_table_one_never_pools_presets():
     assert "| skin | cam,wrist [quick-h3] | 1.0 +- 0.0 | 6.6 +- 1.5 |" in text  # the paper's row beside it
 
 
-def test_table_two_pairs_visk_with_vision_only():
+def test_table_two_pairs_visk_with_vision_only_of_the_same_modalities():
     rs = [result("plug", ["cam", "wrist"], 1, 0, variation="color"),
           result("plug", ["cam", "wrist", "skin"], 6, 0, variation="color"),
-          result("plug", ["cam", "wrist", "skin"], 8, 1, variation="color")]
-    assert evaluate.table_two(rs).splitlines()[2] == "| plug | color | 1.0 +- 0.0 | 7.0 +- 1.4 |"
+          result("plug", ["cam", "wrist", "skin"], 8, 1, variation="color"),
+          result("plug", ["cam", "wrist", "skin"], 9, 0),
+          result("plug", ["cam", "wrist", "skin"], 3, 0, variation="shape"),
+          result("plug", ["cam"], 0, 0, variation="color"),  # its own row, never pooled with cam,wrist
+          result("plug", ["cam", "wrist", "digit"], 0, 0, variation="color"),  # DIGIT: not in Table II
+          result("plug", ["cam", "wrist"], 5, 0)]
+    lines = evaluate.table_two(rs).splitlines()
+    assert lines[0] == "| task | modalities | variation | vision-only | ViSk | vision-only (paper) | ViSk (paper) |"
+    assert lines[2:] == ["| plug | cam | color | 0.0 +- 0.0 | - | 1/10 | 1/10 |",
+                         "| plug | cam,wrist | in-domain | 5.0 +- 0.0 | 9.0 +- 0.0 | 5/10 | 8/10 |",  # the paper's order
+                         "| plug | cam,wrist | shape | - | 3.0 +- 0.0 | 2/10 | 6/10 |",
+                         "| plug | cam,wrist | color | 1.0 +- 0.0 | 7.0 +- 1.4 | 1/10 | 1/10 |"]
+    assert evaluate.table_two([result("plug", ["cam", "wrist", "skin"], 9, 0)]) == ""  # no variation: no table
+
+
+def test_reproduce_with_variations_evaluates_only_the_missing_ones(tmp_path, monkeypatch):
+    calls = []
+    monkeypatch.setattr(evaluate, "stage", lambda cmd, label: calls.append(cmd))
+    (tmp_path / "demos" / "plug.zarr").mkdir(parents=True)
+    for row in ("cam-wrist", "cam-wrist-skin"):
+        evals = tmp_path / "runs" / f"plug_{row}_quick_s0" / "eval"
+        evals.mkdir(parents=True)
+        for v in (None, "color"):  # trained, evaluated in-domain and on one variation
+            (evals / f"{evaluate.result_name(v)}.json").write_text("{}")
+    result = CliRunner().invoke(evaluate.app, ["reproduce", "--quick", "--variations", "--root", str(tmp_path)])
+    assert result.exit_code == 0, result.output
+    assert calls[0][:2] == ["record.py", "--task"] and "--resume" in calls[0]
+    evaluated = [(c[3].rsplit("_", 3)[1], c[5]) for c in calls if c[:2] == ["evaluate.py", "run"]]
+    assert evaluated == [(row, v) for row in ("cam-wrist", "cam-wrist-skin") for v in ("ground-pin", "shape", "size")]
+    assert calls[-1][:2] == ["evaluate.py", "table"] and not any(c[0] == "train.py" for c in calls)
 
 
 def rollout_row(success, lined_up, closest, offset=None, path=None, command=None):

@@ -90,7 +90,7 @@ def print_summary(path: Path) -> None:
             ("kept / attempts", f"{s['episodes']} / {rec.get('attempts', '?')}"),
             ("variation", rec.get("variation") or "none"), ("seed", rec.get("seed", "?")),
             ("size", f"{s['bytes'] / 1e6:.1f} MB ({s['bytes'] / max(s['episodes'], 1) / 1e6:.2f} MB/episode)"),
-            ("keys", ", ".join(s["keys"]))]
+            ("keys", ", ".join(s["keys"])), ("digest", EpisodeStore.open(path).digest())]
     width = max(len(r[0]) for r in rows)
     for name, value in rows:
         print(f"{name:<{width}}  {value}")

@@ -28,6 +28,7 @@ writer.
 from __future__ import annotations
 
 import datetime
+import hashlib
 import json
 from pathlib import Path
 
@@ -206,6 +207,16 @@ class EpisodeStore:
         n_val = min(max(int(round(val_fraction * self.num_episodes)), 1 if val_fraction > 0 else 0),
                     max(self.num_episodes - 1, 0))
         return np.sort(order[n_val:]), np.sort(order[:n_val])
+
+    def digest(self) -> str:
+        """A fingerprint of every demo (all arrays, episode ends, seeds, outcomes): stores recorded on two
+        machines hold the same demos exactly when their digests agree, images and skin to the last bit."""
+        h = hashlib.sha256(self.episode_ends.tobytes())
+        for i in range(self.num_episodes):
+            h.update(json.dumps(self.meta(i), sort_keys=True).encode())
+            for k, v in sorted(self.episode(i).items()):
+                h.update(np.ascontiguousarray(v).tobytes())
+        return h.hexdigest()[:16]
 
     def summary(self) -> dict:
         """What a person wants to know about a store, without reading its images."""

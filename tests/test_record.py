@@ -29,6 +29,7 @@ def assert_same_store(a, b):
         for key in sa.keys:
             np.testing.assert_array_equal(ea[key], eb[key], err_msg=key)
         assert sa.meta(i) == sb.meta(i)
+    assert sa.digest() == sb.digest()
 
 
 def wait_for_episodes(store: Path, n: int, timeout: float = 300.0) -> None:
@@ -95,6 +96,7 @@ def test_store_contents_and_summary(plug_store):
     assert ep["skin"].std() > 1.0  # the skin stream is alive, not a constant
     result = rec("--summary", plug_store)
     assert result.exit_code == 0 and "episodes" in result.output and "plug" in result.output
+    assert f"digest               {store.digest()}" in result.output
 
 
 def test_two_workers_write_the_same_store(tmp_path, plug_store):

@@ -56,6 +56,20 @@ def test_round_trip_every_key(tmp_path):
     assert again.summary()["episodes"] == 3 and again.summary()["length_max"] == 9
 
 
+def test_digest_names_the_demos_to_the_last_bit(tmp_path):
+    a, _ = make_store(tmp_path / "a.zarr", sensors=("skin",), camera_hz=10)
+    b, _ = make_store(tmp_path / "b.zarr", sensors=("skin",), camera_hz=10, n=2)
+    assert a.digest() != b.digest()  # a demo fewer
+    episode = dict(fake_episode(b.key_spec, 9, seed=2))
+    b.append_episode(episode, seed=2, success=True, skin_instance=2, info={"config": {"x": 0.2}})
+    assert EpisodeStore.open(tmp_path / "b.zarr").digest() == a.digest()  # the same demos, written apart
+    c, _ = make_store(tmp_path / "c.zarr", sensors=("skin",), camera_hz=10, n=2)
+    episode["skin"] = episode["skin"].copy()
+    episode["skin"][4, 3, 7] = np.nextafter(episode["skin"][4, 3, 7], np.float32(np.inf))  # one ulp of one reading
+    c.append_episode(episode, seed=2, success=True, skin_instance=2, info={"config": {"x": 0.2}})
+    assert c.digest() != a.digest()
+
+
 def test_plain_zarr_sees_the_documented_layout(tmp_path):
     make_store(tmp_path / "s.zarr", sensors=("skin",), camera_hz=10)
     root = zarr.open_group(str(tmp_path / "s.zarr"), mode="r")

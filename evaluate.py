@@ -224,6 +224,7 @@ def run(
                                      "equally]; a negative k follows the newest (a diagnostic, kept out of the tables)"),
 ):
     info = checkpoint_info(ckpt)
+    import visk
     from sim.tasks import TASKS
 
     task = info["task"]
@@ -268,7 +269,7 @@ def run(
                "config_seed": config_seed if configs == "random" else None, "skin_instance": skin_instance,
                "max_steps": jobs[0]["max_steps"], "ablate_skin": ablate_skin, "freeze_skin": info["freeze_skin"],
                "ensemble_k": ensemble_k, "checkpoint": info["path"], "episodes": len(results), "successes": sum(r["success"] for r in results),
-               "results": results}
+               "machine": visk.machine(), "results": results}
     out_dir.mkdir(parents=True, exist_ok=True)
     tmp = out_dir / f".{name}.json.tmp"
     tmp.write_text(json.dumps(summary, indent=1))

@@ -246,7 +246,7 @@ def main(
     run = {"data": [str(d) for d in data], "task": task, "sensors": stores[0].attrs["sensors"], "steps": steps, "batch_size": batch_size, "seed": seed,
            "device": str(dev), "world_size": world, "val_fraction": val_fraction, "checkpoint_every": checkpoint_every,
            "eval_every": eval_every, "train_episodes": [t.tolist() for t, _ in splits],
-           "val_episodes": [v.tolist() for _, v in splits], "freeze_skin": freeze_skin}
+           "val_episodes": [v.tolist() for _, v in splits], "freeze_skin": freeze_skin, "machine": {**visk.machine(), "threads": torch.get_num_threads()}}
     if main_rank:
         ckpt_dir.mkdir(parents=True, exist_ok=True)
         write_json(out / "config.json", {"model": config, "run": run,

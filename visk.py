@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import platform
 import zlib
 from pathlib import Path
 
@@ -333,6 +334,25 @@ def load_policy(path, device="cpu") -> Policy:
     policy = Policy(ckpt["config"])
     policy.load_state_dict(ckpt["model"])
     return policy.to(device).eval()
+
+
+def machine() -> dict:
+    """Where a run ran, beside its code and seed: one quick policy scored 7/10 on one CPU and 3/10 on
+    another with the same code and seeds (RESULTS.md), so every run and evaluation records this."""
+    from importlib.metadata import PackageNotFoundError, version
+
+    def installed(lib):
+        try:
+            return version(lib)
+        except PackageNotFoundError:
+            return None
+
+    cpuinfo = Path("/proc/cpuinfo")
+    names = [line.split(":", 1)[1].strip() for line in (cpuinfo.read_text().splitlines() if cpuinfo.exists() else [])
+             if line.startswith("model name")]
+    return {"cpu": names[0] if names else platform.processor(),
+            "torch_cpu_kernels": torch.backends.cpu.get_cpu_capability(), "python": platform.python_version(),
+            **{lib: installed(lib) for lib in ("torch", "numpy", "pybullet", "zarr", "opencv-python-headless")}}
 
 
 # --- deployment: 10 Hz loop with ACT-style temporal ensembling ------------------------------

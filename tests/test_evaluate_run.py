@@ -45,6 +45,7 @@ def test_tiny_checkpoint_evaluates_and_worker_count_does_not_matter(tiny_run):
     assert all(r["closest_mm"] is None for r in r1["results"])  # 4 steps from the start pose never reach the strip
     assert all(r["deepest_mm"] is None for r in r1["results"])  # nor line up with its slots
     assert all(r["lined_up"] is False for r in r1["results"])
+    assert r1["machine"]["pybullet"] == "3.2.7" and r1["machine"]["torch_cpu_kernels"]
 
 
 def test_a_rollout_that_blows_up_is_a_failure_not_a_crash(tiny_run, tmp_path):

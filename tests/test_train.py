@@ -174,6 +174,8 @@ def test_loss_falls_on_a_tiny_store(store_path, tmp_path):
     assert float(rows[-1]["samples_per_s"]) > 0 and 0 <= float(rows[-1]["data_share"]) < 1
     config = json.loads((tmp_path / "run" / "config.json").read_text())
     assert config["model"]["modalities"] == ["wrist", "skin"] and config["run"]["steps"] == 240
+    where = config["run"]["machine"]  # what the curve can depend on beyond code and seed
+    assert where["torch"] == torch.__version__ and where["threads"] == torch.get_num_threads() and where["cpu"]
     assert sorted(p.name for p in (tmp_path / "run" / "checkpoints").iterdir()) == ["240.pt", "last.pt"]
 
 

@@ -543,10 +543,10 @@ def reproduce(
             store = root / "demos" / f"{task}{'-digit' if sensor == 'digit' else ''}.zarr"
             stage(["record.py", "--task", task, "--sensors", sensor, "--out", str(store), "--workers", str(workers)]
                   + (["--quick"] if quick else []) + (["--resume"] if store.exists() else []), f"record {store.name}")
-        for r in task_rows:
-            mods = schema.parse_modalities(r)
-            store = root / "demos" / f"{task}{'-digit' if 'digit' in mods else ''}.zarr"
-            for seed in range(scope["seeds"]):
+        for seed in range(scope["seeds"]):  # seed by seed: stopped early, it leaves whole pairs of rows
+            for r in task_rows:
+                mods = schema.parse_modalities(r)
+                store = root / "demos" / f"{task}{'-digit' if 'digit' in mods else ''}.zarr"
                 run_dir = root / "runs" / f"{task}_{'-'.join(mods)}_{scope['preset']}_s{seed}"
                 run_dirs.append(run_dir)
                 skin = NEW_SKIN_TASKS.get(task, 0)

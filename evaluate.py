@@ -539,6 +539,7 @@ def reproduce(
     tic, run_dirs = time.time(), []
     for task in scope["tasks"]:
         task_rows = scope["rows"] + (DIGIT_ROWS if not quick and not rows and task in ("plug", "usb") else [])
+        skin = NEW_SKIN_TASKS.get(task, 0)
         for sensor in sorted({"digit" if "digit" in r else "skin" for r in task_rows}):
             store = root / "demos" / f"{task}{'-digit' if sensor == 'digit' else ''}.zarr"
             stage(["record.py", "--task", task, "--sensors", sensor, "--out", str(store), "--workers", str(workers)]
@@ -549,7 +550,6 @@ def reproduce(
                 store = root / "demos" / f"{task}{'-digit' if 'digit' in mods else ''}.zarr"
                 run_dir = root / "runs" / f"{task}_{'-'.join(mods)}_{scope['preset']}_s{seed}"
                 run_dirs.append(run_dir)
-                skin = NEW_SKIN_TASKS.get(task, 0)
                 if not (run_dir / "eval" / f"{result_name(skin_instance=skin)}.json").exists():
                     # (evaluated means trained too: a finished run does not even reload its demos)
                     stage(["train.py", "--data", str(store), "--modalities", ",".join(mods), "--preset",

@@ -81,8 +81,8 @@ def default_out(task: str, sensors: tuple, variation: str | None, quick: bool) -
 
 
 def print_summary(path: Path) -> None:
-    s = EpisodeStore.open(path).summary()
-    rec = EpisodeStore.open(path).attrs.get("recording", {})
+    store = EpisodeStore.open(path)
+    s, rec = store.summary(), store.attrs.get("recording", {})
     rows = [("store", s["path"]), ("task", s["task"]), ("sensors", ",".join(s["sensors"]) or "none"),
             ("rates (Hz)", ", ".join(f"{k} {v}" for k, v in s["rates"].items())), ("episodes", s["episodes"]),
             ("steps (10 Hz)", s["steps"]),
@@ -90,7 +90,7 @@ def print_summary(path: Path) -> None:
             ("kept / attempts", f"{s['episodes']} / {rec.get('attempts', '?')}"),
             ("variation", rec.get("variation") or "none"), ("seed", rec.get("seed", "?")),
             ("size", f"{s['bytes'] / 1e6:.1f} MB ({s['bytes'] / max(s['episodes'], 1) / 1e6:.2f} MB/episode)"),
-            ("keys", ", ".join(s["keys"])), ("digest", EpisodeStore.open(path).digest())]
+            ("keys", ", ".join(s["keys"])), ("digest", store.digest())]
     width = max(len(r[0]) for r in rows)
     for name, value in rows:
         print(f"{name:<{width}}  {value}")

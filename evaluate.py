@@ -13,7 +13,10 @@ while at the fixture's face, negative = inside; lined_up: whether it came within
 tolerance of it at some step, pushed home or not; plug and usb also face_offset_mm, face_path_mm and
 face_command_mm: the median distance of the pins from their holes' centres while at the face, how far
 they slid there, and the median sideways move the policy commanded a step there (a search that commands
-less than friction lets through stalls), i.e. where the policy searched and how much; book instead:
+less than friction lets through stalls), i.e. where the policy searched and how much; and touch_offset_mm
+and touch_toward_mm: how far off the pins were when the held object first touched the fixture, and the
+median component towards the holes of the sideways moves commanded in the 3 s after (negative: away),
+i.e. whether what the policy felt sent it on to the holes or held it where it landed; book instead:
 tilt_deg and out_mm, the target book's largest tilt and how far its back came out of the rack, and
 other_tilt_deg and other_out_mm, the same for whichever other book went furthest) and the
 aggregate (successes out of the episodes run, seeds, skin instance). The tables count an evaluation of
@@ -40,6 +43,7 @@ app = typer.Typer(add_completion=False, help=__doc__, rich_markup_mode=None, no_
 EVAL_CAMERA_HZ = 10  # the policy sees only each step's latest frame, which is the same at any camera rate
 RANDOM_CONFIG_SEED_BASE = 10**6  # --configs random draws from seeds far above any recording attempt's
 AT_FACE = 2e-3  # m: held object this close above the fixture's face (or in it) counts for closest_mm
+TOUCH_STEPS = 30  # control steps (3 s) after the first touch of the fixture over which touch_toward_mm is taken
 HELD_OUT = 10  # configurations in every task's fixed held-out set (`held_out` in sim/tasks/*.py)
 NEW_SKIN_TASKS = {"book": 1}  # the paper evaluated book retrieval with a new skin after the first tore
 TACTILE_ROWS = ("none", "skin", "digit")
@@ -99,6 +103,7 @@ def rollout(job: dict) -> dict:
     closest = np.inf  # m: the held object's smallest excess over its hole or slot edge at the face (plug, usb, card)
     deepest = -np.inf  # m: and how deep it got while lined up (a rollout can line up and never be pushed home)
     at_face, commanded = [], []  # plug, usb: the pins' offset from their holes (fixture plane), sideways command
+    first_touch, after_touch = None, []  # plug, usb: that offset when the fixture is first touched; the commands after
     furthest = {}  # book: the largest tilt and pull-out of the target book and of the others (scene.progress())
     frames = [] if job["video"] else None
     try:
@@ -115,10 +120,14 @@ def rollout(job: dict) -> dict:
             action = runner.act(inputs)
             if not np.all(np.isfinite(action)):
                 raise FloatingPointError("the policy produced a non-finite action")
+            if first_touch is not None and len(after_touch) < TOUCH_STEPS:
+                after_touch.append(action[:2])
             obs, _, terminated, truncated, info = env.step(action)
             steps += 1
             if hasattr(env.task.scene, "measure"):
                 m = env.task.scene.measure()
+                if first_touch is None and m.get("touch") and "offset" in m:
+                    first_touch = m["offset"]
                 if m["depth"] > -AT_FACE:
                     closest = min(closest, m["outside"])
                     if "offset" in m:
@@ -138,7 +147,7 @@ def rollout(job: dict) -> dict:
               "closest_mm": round(closest * 1000, 2) if np.isfinite(closest) else None,
               **({"lined_up": bool(closest <= env.task.scene.tol)} if hasattr(env.task.scene, "measure") else {}),
               "deepest_mm": round(deepest * 1000, 2) if np.isfinite(deepest) else None,
-              **face_search(at_face, commanded),
+              **face_search(at_face, commanded), **touch_response(first_touch, after_touch),
               **{k: round(float(v), 1) for k, v in furthest.items()}}
     if frames:
         from data.video import write_episode_video
@@ -162,6 +171,19 @@ def face_search(offsets: list, commands: list) -> dict:
             "face_path_mm": round(float(np.linalg.norm(np.diff(o, axis=0), axis=1).sum()) * 1000, 1),
             "face_steps": len(o),
             "face_command_mm": round(float(np.median(np.linalg.norm(commands, axis=1))) * 1000, 3)}
+
+
+def touch_response(offset, commands: list) -> dict:
+    """The pins' offset from their holes (m, fixture plane) when the held object first touched the fixture, and
+    the sideways moves (m, world xy) commanded in the TOUCH_STEPS steps after -> how far off that touch came
+    (mm) and the median component of those moves towards the holes (mm a step; negative: away): whether what
+    the policy felt sent it on towards the holes or held it where it landed. (The plug and usb fixtures are
+    never yawed, so the fixture plane's axes are the world's.) {} without a touch or for a task without pins."""
+    if offset is None or not commands or np.linalg.norm(offset) == 0:
+        return {}
+    towards = -np.asarray(offset) / np.linalg.norm(offset)
+    return {"touch_offset_mm": round(float(np.linalg.norm(offset)) * 1000, 2),
+            "touch_toward_mm": round(float(np.median(np.asarray(commands) @ towards)) * 1000, 3)}
 
 
 def configs_for(task_name: str, which: str, n: int, config_seed: int) -> list[tuple[int, dict]]:
@@ -279,6 +301,9 @@ def run(
                 f"from lined up, slid {np.median([r['face_path_mm'] for r in face]):.0f} mm in "
                 f"{np.median([r['face_steps'] for r in face]):.0f} steps, commanding "
                 f"{np.median([r['face_command_mm'] for r in face]):.3f} mm a step sideways") if face else ""
+    touched = [r["touch_toward_mm"] for r in results if "touch_toward_mm" in r]
+    searched += (f"; after the first touch, {np.median(touched):+.3f} mm a step towards the holes"
+                 if touched else "")
     lined_up = f", lined up in {sum(r['lined_up'] for r in results)}" if all("lined_up" in r for r in results) else ""
     print(f"{task} {','.join(info['modalities'])}: {summary['successes']}/{len(results)}{lined_up}{searched} "
           f"-> {out_dir / f'{name}.json'}")
@@ -389,8 +414,8 @@ def table_runs(results: list[dict]) -> str:
         return f"{np.median(values):.{digits}f}" if values else "-"
 
     lines = ["| task | modalities | preset | seed | run as | successes | lined up | median closest_mm | "
-             "median face_offset_mm | median face_path_mm | median face_command_mm |",
-             "|---|---|---|---|---|---|---|---|---|---|---|"]
+             "median face_offset_mm | median face_path_mm | median face_command_mm | median touch_toward_mm |",
+             "|---|---|---|---|---|---|---|---|---|---|---|---|"]
     key = lambda r: (schema.TASKS.index(r["task"]), r["modalities"], r.get("preset") or "", r["train_seed"],
                      how_run(r))
     for r in sorted((r for r in results if any(x.get("closest_mm") is not None for x in r["results"])), key=key):
@@ -399,7 +424,7 @@ def table_runs(results: list[dict]) -> str:
         lines.append(f"| {r['task']} | {','.join(r['modalities'])} | {r.get('preset')} | {r['train_seed']} | "
                      f"{how_run(r) or '-'} | {r['successes']}/{r['episodes']} | {lined_up} | "
                      f"{median(rows, 'closest_mm')} | {median(rows, 'face_offset_mm')} | {median(rows, 'face_path_mm')} | "
-                     f"{median(rows, 'face_command_mm', 3)} |")
+                     f"{median(rows, 'face_command_mm', 3)} | {median(rows, 'touch_toward_mm', 3)} |")
     return "\n".join(lines) if len(lines) > 2 else ""
 
 

@@ -117,3 +117,17 @@ def test_face_search_says_where_and_how_far_the_pins_slid():
     assert got == {"face_offset_mm": 5.0, "face_offset_xy_mm": [-3.0, 4.0], "face_path_mm": 5.0,
                    "face_steps": 3, "face_command_mm": 0.5}
     assert face_search([], []) == {}
+
+
+def test_touch_response_is_the_move_towards_the_holes_after_the_first_touch():
+    from evaluate import touch_response
+    from sim.tasks import TASKS
+
+    mm = 1e-3
+    off = np.array([-3, 4]) * mm  # the holes lie towards (+3, -4)
+    towards, away, across = np.array([0.6, -0.8]) * mm, np.array([-0.3, 0.4]) * mm, np.array([0.8, 0.6]) * mm
+    assert touch_response(off, [towards, towards, across]) == {"touch_offset_mm": 5.0, "touch_toward_mm": 1.0}
+    assert touch_response(off, [away, away, across])["touch_toward_mm"] == -0.5
+    assert touch_response(None, []) == {} and touch_response(off, []) == {}
+    # world xy commands are projected on fixture-plane offsets: right only while those fixtures are never yawed
+    assert TASKS["plug"].yaw_deg == TASKS["usb"].yaw_deg == (0.0, 0.0)

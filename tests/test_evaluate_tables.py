@@ -79,16 +79,17 @@ def test_reproduce_with_variations_evaluates_only_the_missing_ones(tmp_path, mon
     assert calls[-1][:2] == ["evaluate.py", "table"] and not any(c[0] == "train.py" for c in calls)
 
 
-def rollout_row(success, lined_up, closest, offset=None, path=None, command=None):
+def rollout_row(success, lined_up, closest, offset=None, path=None, command=None, toward=None):
     row = {"success": success, "lined_up": lined_up, "closest_mm": closest}
     row = row if offset is None else {**row, "face_offset_mm": offset, "face_path_mm": path}
-    return row if command is None else {**row, "face_command_mm": command}
+    row = row if command is None else {**row, "face_command_mm": command}
+    return row if toward is None else {**row, "touch_toward_mm": toward}
 
 
 def test_table_runs_counts_lined_up_rollouts_against_insertions_per_evaluation():
     visk = dict(result("plug", ["cam", "wrist", "skin"], 1, 0, episodes=3),
-                results=[rollout_row(True, True, -0.2, 1.0, 10.0, 0.5),
-                         rollout_row(False, True, 0.05, 2.0, 30.0, 0.02),
+                results=[rollout_row(True, True, -0.2, 1.0, 10.0, 0.5, 0.2),
+                         rollout_row(False, True, 0.05, 2.0, 30.0, 0.02, -0.01),
                          rollout_row(False, False, 4.0, 5.0, 20.0, 0.031)])
     ablated = dict(visk, ablate_skin=True, successes=0, results=[rollout_row(False, False, 3.0, 4.0, 8.0)] * 3,
                    episodes=3)
@@ -97,10 +98,11 @@ def test_table_runs_counts_lined_up_rollouts_against_insertions_per_evaluation()
     lines = evaluate.table_runs([visk, ablated, old, book]).splitlines()
     assert len(lines) == 5  # header, rule, three plug evaluations; book has no holes to line up with
     part = "3 of the 10 held out"  # hand-made evaluations of a few configurations
-    assert lines[2] == "| plug | cam,wrist | quick | 0 | 1 of the 10 held out | 0/1 | - | 7.50 | - | - | - |"
-    assert lines[3] == f"| plug | cam,wrist,skin | quick | 0 | {part} | 1/3 | 2/3 | 0.05 | 2.00 | 20.00 | 0.031 |"
+    assert lines[2] == "| plug | cam,wrist | quick | 0 | 1 of the 10 held out | 0/1 | - | 7.50 | - | - | - | - |"
+    assert lines[3] == (f"| plug | cam,wrist,skin | quick | 0 | {part} | 1/3 | 2/3 | 0.05 | 2.00 | 20.00 | 0.031 | "
+                        "0.095 |")  # the median of the two rollouts that touched
     assert lines[4] == (f"| plug | cam,wrist,skin | quick | 0 | {part}, skin frozen at test | 0/3 | 0/3 | 3.00 | "
-                        "4.00 | 8.00 | - |")
+                        "4.00 | 8.00 | - | - |")
     assert evaluate.table_runs([book]) == ""
 
 

@@ -13,8 +13,8 @@ from sim.tasks.geom import CHAMFER_SLOPE, MM, ROUND_END, ROUND_RADIUS, Box, cham
     grown, rect_minus_holes, rot
 from sim.tasks.plug import CLEARANCE
 from sim.tasks.standin import FloatingGrip, physics, step
-from sim.tasks.tolerance import CAREFUL, SEAM_DRAGS, card_trial, centred_config, force_in, insertion_trial, \
-    seam_drag
+from sim.tasks.tolerance import CAREFUL, SEAM_DRAGS, card_trial, centred_config, force_in, insertion_start, \
+    insertion_trial, seam_drag
 
 
 HELD = ("plug", "usb", "card")
@@ -198,6 +198,22 @@ def test_forced_insertion_rejected_true_one_accepted(name, variation):
         ok, why = scene.status(grip.tcp_pose()[0])
         assert ok == accepted and (accepted or why.startswith("forced")), (error, why)
         p.disconnect(client)
+
+
+@pytest.mark.parametrize("name", ["plug", "usb"])
+def test_measure_says_whether_the_held_object_touches_the_fixture(name):
+    task = TASKS[name]()
+    cfg = centred_config(task)
+    client, _ = physics()
+    scene, _ = insertion_start(task, client, cfg, None, (0.0, 0.0))  # the pins just above their holes
+    step(client, scene, 5)
+    assert not scene.measure()["touch"]
+    p.disconnect(client)
+    client, _ = physics()
+    scene = task.spawn(client, cfg, None)
+    force_in(scene, client, (1.5 * MM, 0.0))  # pressed into the walls
+    assert scene.measure()["touch"]
+    p.disconnect(client)
 
 
 @pytest.mark.parametrize("name", ["plug", "usb"])

@@ -61,7 +61,8 @@ class InsertionScene:
 
     def measure(self) -> dict:
         """Depth of the shallowest pin tip, worst lateral excess over a hole edge, the pin tips' mean offset from
-        their holes' centres in the fixture plane (x, y), tilt, episode penetration."""
+        their holes' centres in the fixture plane (x, y), tilt, episode penetration, whether it touches the
+        fixture."""
         hp, hq = pose(self.client, self.held)
         fp, fq = pose(self.client, self.fixture)
         depth, outside, tip_centres = np.inf, -np.inf, []
@@ -74,7 +75,8 @@ class InsertionScene:
             tip_centres.append(tips[:, :2].mean(0))
         tilt = angle_deg(rot(hq)[:, 2], rot(fq)[:, 2])
         offset = np.mean(np.array(tip_centres) - rect_centres(self.holes), axis=0)
-        return {"depth": depth, "outside": outside, "offset": offset, "tilt": tilt, "max_pen": self.max_pen}
+        return {"depth": depth, "outside": outside, "offset": offset, "tilt": tilt, "max_pen": self.max_pen,
+                "touch": touching(self.client, self.held, self.fixture)}
 
     def status(self, tcp_pos=None) -> tuple[bool, str | None]:
         m = self.measure()
@@ -82,7 +84,7 @@ class InsertionScene:
             return False, f"forced: penetrated {m['max_pen'] / MM:.2f} mm > {self.pen_max / MM:.2f} mm"
         if tcp_pos is not None and dropped(self.client, self.held, tcp_pos):
             return False, "dropped"
-        if m["tilt"] > JAM_TILT_DEG and touching(self.client, self.held, self.fixture):
+        if m["tilt"] > JAM_TILT_DEG and m["touch"]:
             return False, f"jammed: tilted {m['tilt']:.1f} deg against the fixture"
         ok = m["depth"] >= self.depth and m["outside"] <= self.tol and m["tilt"] <= self.tilt_max
         return ok, None

@@ -320,11 +320,12 @@ def load_results(paths) -> list[dict]:
 
 
 def cell(values: list[float]) -> str:
-    """Successes out of 10 over seeds: mean +- sample std (ddof 1; 0 for a single seed)."""
+    """Successes out of 10 over seeds: mean +- sample std (ddof 1); one seed has no spread to show."""
     if not values:
         return "-"
-    std = float(np.std(values, ddof=1)) if len(values) > 1 else 0.0
-    return f"{np.mean(values):.1f} +- {std:.1f}"
+    if len(values) == 1:
+        return f"{values[0]:.1f} (1 seed)"
+    return f"{np.mean(values):.1f} +- {np.std(values, ddof=1):.1f}"
 
 
 def out_of_10(r: dict) -> float:

@@ -15,7 +15,7 @@ def result(task, modalities, successes, seed, variation=None, episodes=10):
 
 def test_cell_is_mean_and_sample_std():
     assert evaluate.cell([0.0, 1.0, 1.0]) == "0.7 +- 0.6"  # the paper's USB cam row
-    assert evaluate.cell([5.0]) == "5.0 +- 0.0"
+    assert evaluate.cell([5.0]) == "5.0 (1 seed)"
     assert evaluate.cell([]) == "-"
 
 
@@ -31,7 +31,7 @@ def test_table_one_layout_and_values():
     lines = text.splitlines()
     assert lines[0].startswith("| tactile | modalities | plug (sim) | card (sim) | plug (paper) | card (paper)")
     assert lines[2] == "| none | cam,wrist | 3.0 +- 1.0 | - | 3.6 +- 0.5 | 1.3 +- 0.5 |"
-    assert lines[3] == "| skin | cam,wrist | 9.0 +- 1.0 | 10.0 +- 0.0 | 6.6 +- 1.5 | 1.0 +- 1.0 |"
+    assert lines[3] == "| skin | cam,wrist | 9.0 +- 1.0 | 10.0 (1 seed) | 6.6 +- 1.5 | 1.0 +- 1.0 |"
     assert cells[("skin", "cam,wrist", "plug")] == [8.0, 9.0, 10.0]
 
 
@@ -41,7 +41,7 @@ def test_table_one_never_pools_presets():
     text, cells = evaluate.table_one(rs)
     assert cells[("skin", "cam,wrist [quick]", "plug")] == [4.0, 3.0]
     assert cells[("skin", "cam,wrist [quick-h3]", "plug")] == [1.0]
-    assert "| skin | cam,wrist [quick-h3] | 1.0 +- 0.0 | 6.6 +- 1.5 |" in text  # the paper's row beside it
+    assert "| skin | cam,wrist [quick-h3] | 1.0 (1 seed) | 6.6 +- 1.5 |" in text  # the paper's row beside it
 
 
 def test_table_two_pairs_visk_with_vision_only_of_the_same_modalities():
@@ -55,10 +55,10 @@ def test_table_two_pairs_visk_with_vision_only_of_the_same_modalities():
           result("plug", ["cam", "wrist"], 5, 0)]
     lines = evaluate.table_two(rs).splitlines()
     assert lines[0] == "| task | modalities | variation | vision-only | ViSk | vision-only (paper) | ViSk (paper) |"
-    assert lines[2:] == ["| plug | cam | color | 0.0 +- 0.0 | - | 1/10 | 1/10 |",
-                         "| plug | cam,wrist | in-domain | 5.0 +- 0.0 | 9.0 +- 0.0 | 5/10 | 8/10 |",  # the paper's order
-                         "| plug | cam,wrist | shape | - | 3.0 +- 0.0 | 2/10 | 6/10 |",
-                         "| plug | cam,wrist | color | 1.0 +- 0.0 | 7.0 +- 1.4 | 1/10 | 1/10 |"]
+    assert lines[2:] == ["| plug | cam | color | 0.0 (1 seed) | - | 1/10 | 1/10 |",
+                         "| plug | cam,wrist | in-domain | 5.0 (1 seed) | 9.0 (1 seed) | 5/10 | 8/10 |",  # the paper's order
+                         "| plug | cam,wrist | shape | - | 3.0 (1 seed) | 2/10 | 6/10 |",
+                         "| plug | cam,wrist | color | 1.0 (1 seed) | 7.0 +- 1.4 | 1/10 | 1/10 |"]
     assert evaluate.table_two([result("plug", ["cam", "wrist", "skin"], 9, 0)]) == ""  # no variation: no table
 
 
@@ -114,7 +114,7 @@ def test_table_command_reads_run_folders_and_writes_a_chart_only_when_asked(tmp_
     out = CliRunner().invoke(evaluate.app, ["table", str(tmp_path / "r0"), str(tmp_path / "r1"),
                                             "--plot", str(tmp_path / "t.png")])
     assert out.exit_code == 0, out.output
-    assert "| skin | cam,wrist | 7.0 +- 0.0 |" in out.output
+    assert "| skin | cam,wrist | 7.0 (1 seed) |" in out.output
     assert (tmp_path / "t.png").stat().st_size > 1000
     before = sorted(tmp_path.rglob("*"))
     out = CliRunner().invoke(evaluate.app, ["table", str(tmp_path / "r0")])
@@ -157,7 +157,7 @@ def test_compare_sensors_pools_seeds_and_leaves_out_diagnostics(tmp_path):
                                             *[str(tmp_path / f"r{i}") for i in range(len(rows))]])
     assert out.exit_code == 0, out.output
     assert "| AnySkin, cam,wrist | 5.0 +- 1.4 |" in out.output
-    assert "| DIGIT (minus first frame), cam,wrist | 2.0 +- 0.0 |" in out.output
+    assert "| DIGIT (minus first frame), cam,wrist | 2.0 (1 seed) |" in out.output
     assert "cam,wrist: AnySkin 5.0 vs best DIGIT 2.0: +150%" in out.output
 
 

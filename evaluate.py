@@ -43,7 +43,7 @@ app = typer.Typer(add_completion=False, help=__doc__, rich_markup_mode=None, no_
 EVAL_CAMERA_HZ = 10  # the policy sees only each step's latest frame, which is the same at any camera rate
 RANDOM_CONFIG_SEED_BASE = 10**6  # --configs random draws from seeds far above any recording attempt's
 AT_FACE = 2e-3  # m: held object this close above the fixture's face (or in it) counts for closest_mm
-TOUCH_STEPS = 30  # control steps (3 s) after the first touch of the fixture over which touch_toward_mm is taken
+TOUCH_STEPS = 3 * schema.CONTROL_HZ  # control steps after the first touch of the fixture over which touch_toward_mm is taken
 HELD_OUT = 10  # configurations in every task's fixed held-out set (`held_out` in sim/tasks/*.py)
 NEW_SKIN_TASKS = {"book": 1}  # the paper evaluated book retrieval with a new skin after the first tore
 TACTILE_ROWS = ("none", "skin", "digit")

@@ -441,9 +441,12 @@ def bar_chart(cells: dict, path: Path) -> None:
     width = 0.8 / max(len(rows), 1)
     for i, (tactile, mods) in enumerate(rows):
         vals = [cells.get((tactile, mods, t), []) for t in tasks]
-        means = [np.mean(v) if v else 0 for v in vals]
-        stds = [np.std(v, ddof=1) if len(v) > 1 else 0 for v in vals]
-        ax.bar(np.arange(len(tasks)) + i * width, means, width, yerr=stds, capsize=2, label=f"{tactile}: {mods}")
+        x = np.arange(len(tasks)) + i * width
+        means = np.array([np.mean(v) if v else 0 for v in vals])
+        ax.bar(x, means, width, label=f"{tactile}: {mods}")
+        spread = [j for j, v in enumerate(vals) if len(v) > 1]  # as in cell(): one seed measures no spread
+        ax.errorbar(x[spread], means[spread], yerr=[np.std(vals[j], ddof=1) for j in spread],
+                    fmt="none", ecolor="black", capsize=2)
     ax.set_xticks(np.arange(len(tasks)) + width * (len(rows) - 1) / 2, tasks)
     ax.set_ylabel("successes / 10 (held-out)")
     ax.set_ylim(0, 10)

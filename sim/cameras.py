@@ -79,18 +79,25 @@ def main() -> None:
 
     from schema import TASKS
     from sim import make_env
+    from sim.tasks import TASKS as TASK_CLASSES
 
     ap = argparse.ArgumentParser(description="Save a picture of the four camera views, one row per task.")
     ap.add_argument("--out", default="docs/views.png")
     ap.add_argument("--tasks", default=",".join(TASKS))
+    ap.add_argument("--variations", action="store_true", help="also a row for each of a task's Table II variations")
     args = ap.parse_args()
+    unknown = set(args.tasks.split(",")) - set(TASKS)
+    if unknown:
+        ap.error(f"unknown task {', '.join(sorted(unknown))}; allowed: {', '.join(TASKS)}")
     rows = []
     for task in args.tasks.split(","):
-        env = make_env(task, sensors=("skin",), camera_hz=10)
-        obs, _ = env.reset(config=env.task.held_out_configs()[0], seed=0)  # start pose, first held-out config
-        rows.append(views_picture({name: obs[name][-1] for name in CAMERAS}))
-        cv2.putText(rows[-1], task, (8, rows[-1].shape[0] - 10), cv2.FONT_HERSHEY_SIMPLEX, 0.7, (255, 255, 0), 2)
-        env.close()
+        for variation in (None, *TASK_CLASSES[task].variations) if args.variations else (None,):
+            env = make_env(task, sensors=("skin",), variation=variation, camera_hz=10)
+            obs, _ = env.reset(config=env.task.held_out_configs()[0], seed=0)  # start pose, first held-out config
+            rows.append(views_picture({name: obs[name][-1] for name in CAMERAS}))
+            label = f"{task} {variation}" if variation else task
+            cv2.putText(rows[-1], label, (8, rows[-1].shape[0] - 10), cv2.FONT_HERSHEY_SIMPLEX, 0.7, (255, 255, 0), 2)
+            env.close()
     picture = np.vstack(rows)
     os.makedirs(os.path.dirname(args.out) or ".", exist_ok=True)
     cv2.imwrite(args.out, cv2.cvtColor(picture, cv2.COLOR_RGB2BGR))

@@ -331,3 +331,23 @@ def test_env_rejects_bad_input_clearly():
         make_env(BoxTask(), sensors=("sonar",))
     with pytest.raises(ValueError, match="choose one"):
         Workcell(sensors=("skin", "digit"))
+
+
+def test_views_picture_shows_each_variation_under_its_task(tmp_path, monkeypatch, capsys):
+    import cv2
+
+    from sim import cameras
+    from sim.tasks import TASKS
+
+    out = tmp_path / "views.png"
+    monkeypatch.setattr("sys.argv", ["cameras", "--tasks", "usb", "--variations", "--out", str(out)])
+    cameras.main()
+    picture = cv2.imread(str(out))
+    rows = 1 + len(TASKS["usb"].variations)
+    assert picture.shape == (rows * 2 * IMAGE_SHAPE[0], len(CAMERAS) * 2 * IMAGE_SHAPE[1], 3)
+    wrist = [row[:, -2 * IMAGE_SHAPE[1]:].astype(int) for row in np.split(picture, rows)]
+    assert all(np.abs(w - wrist[0]).mean() > 1 for w in wrist[1:])  # each variation's held object looks different
+    monkeypatch.setattr("sys.argv", ["cameras", "--tasks", "usb,peg"])
+    with pytest.raises(SystemExit) as e:
+        cameras.main()
+    assert e.value.code == 2 and "unknown task peg; allowed: plug, usb, card, book" in capsys.readouterr().err

@@ -86,11 +86,12 @@ def main() -> None:
     ap.add_argument("--tasks", default=",".join(TASKS))
     ap.add_argument("--variations", action="store_true", help="also a row for each of a task's Table II variations")
     args = ap.parse_args()
-    unknown = set(args.tasks.split(",")) - set(TASKS)
-    if unknown:
-        ap.error(f"unknown task {', '.join(sorted(unknown))}; allowed: {', '.join(TASKS)}")
+    tasks = args.tasks.split(",")
+    bad = [t for t in tasks if t not in TASKS]
+    if bad:
+        ap.error(f"unknown task {bad[0]!r}; allowed: {', '.join(TASKS)}")
     rows = []
-    for task in args.tasks.split(","):
+    for task in tasks:
         for variation in (None, *TASK_CLASSES[task].variations) if args.variations else (None,):
             env = make_env(task, sensors=("skin",), variation=variation, camera_hz=10)
             obs, _ = env.reset(config=env.task.held_out_configs()[0], seed=0)  # start pose, first held-out config

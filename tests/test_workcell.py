@@ -350,4 +350,4 @@ def test_views_picture_shows_each_variation_under_its_task(tmp_path, monkeypatch
     monkeypatch.setattr("sys.argv", ["cameras", "--tasks", "usb,peg"])
     with pytest.raises(SystemExit) as e:
         cameras.main()
-    assert e.value.code == 2 and "unknown task peg; allowed: plug, usb, card, book" in capsys.readouterr().err
+    assert e.value.code == 2 and "unknown task 'peg'; allowed: plug, usb, card, book" in capsys.readouterr().err

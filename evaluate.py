@@ -429,6 +429,11 @@ def table_runs(results: list[dict]) -> str:
     return "\n".join(lines) if len(lines) > 2 else ""
 
 
+def bar_heights(vals: list[list[float]]) -> np.ndarray:
+    """Each cell's mean over seeds; NaN where a cell was never run (the table's "-"), so no bar says 0 for it."""
+    return np.array([np.mean(v) if v else np.nan for v in vals])
+
+
 def bar_chart(cells: dict, path: Path) -> None:
     import matplotlib
 
@@ -442,8 +447,10 @@ def bar_chart(cells: dict, path: Path) -> None:
     for i, (tactile, mods) in enumerate(rows):
         vals = [cells.get((tactile, mods, t), []) for t in tasks]
         x = np.arange(len(tasks)) + i * width
-        means = np.array([np.mean(v) if v else 0 for v in vals])
-        ax.bar(x, means, width, label=f"{tactile}: {mods}")
+        means = bar_heights(vals)
+        ax.bar(x, np.nan_to_num(means), width, label=f"{tactile}: {mods}")
+        for j in np.flatnonzero(means == 0):  # a measured 0 has no bar to see: say it, as the table's "0.0"
+            ax.text(x[j], 0.1, "0", ha="center", fontsize=6)
         spread = [j for j, v in enumerate(vals) if len(v) > 1]  # as in cell(): one seed measures no spread
         ax.errorbar(x[spread], means[spread], yerr=[np.std(vals[j], ddof=1) for j in spread],
                     fmt="none", ecolor="black", capsize=2)

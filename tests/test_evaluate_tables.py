@@ -1,6 +1,7 @@
 """Table aggregation on hand-made results: means, sample stds, layout, Table II, sensor comparison."""
 import json
 
+import numpy as np
 import pytest
 from typer.testing import CliRunner
 
@@ -120,6 +121,11 @@ def test_table_command_reads_run_folders_and_writes_a_chart_only_when_asked(tmp_
     out = CliRunner().invoke(evaluate.app, ["table", str(tmp_path / "r0")])
     assert out.exit_code == 0 and "bar chart" not in out.output
     assert sorted(tmp_path.rglob("*")) == before  # printing a table writes no file
+
+
+def test_bar_heights_tell_a_cell_never_run_from_a_measured_zero():
+    heights = evaluate.bar_heights([[0.0, 0.0, 0.0], [], [2.0, 4.0]])
+    assert heights[0] == 0.0 and np.isnan(heights[1]) and heights[2] == 3.0
 
 
 @pytest.mark.parametrize("args, message", [

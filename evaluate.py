@@ -557,14 +557,14 @@ def reproduce(
     """record -> train -> evaluate -> table for a scope; rerun to resume (finished stages are skipped)."""
     scope = dict(QUICK_SCOPE) if quick else {"tasks": list(schema.TASKS), "rows": FULL_ROWS, "seeds": 3, "preset": "paper"}
     if tasks:
-        scope["tasks"] = [t.strip() for t in tasks.split(",")]
+        try:
+            scope["tasks"] = schema.parse_tasks(tasks)
+        except ValueError as e:
+            raise typer.BadParameter(str(e), param_hint="--tasks") from None
     if rows:
         scope["rows"] = [r.strip() for r in rows.split(";") if r.strip()]
     scope["seeds"] = seeds or scope["seeds"]
     scope["preset"] = preset or scope["preset"]
-    bad = [t for t in scope["tasks"] if t not in schema.TASKS]
-    if bad:
-        raise typer.BadParameter(f"unknown task {bad[0]!r}; allowed: {', '.join(schema.TASKS)}", param_hint="--tasks")
     for r in scope["rows"]:
         try:
             schema.parse_modalities(r)

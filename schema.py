@@ -62,6 +62,15 @@ def window(rate_hz: int) -> int:
     return rate_hz // CONTROL_HZ
 
 
+def parse_tasks(text: str) -> list[str]:
+    """'plug, usb' -> ['plug', 'usb'] in the given order; ValueError names the first unknown one and what is allowed."""
+    names = [n.strip() for n in text.split(",") if n.strip()]
+    unknown = [n for n in names if n not in TASKS]
+    if unknown or not names:
+        raise ValueError(f"unknown task {(unknown or [text])[0]!r}; allowed: {', '.join(TASKS)}")
+    return names
+
+
 def parse_modalities(text: str | list[str] | tuple[str, ...]) -> tuple[str, ...]:
     """'cam,wrist,skin' -> ('cam', 'wrist', 'skin') in canonical order; ValueError names what is allowed."""
     names = [n.strip() for n in (text.split(",") if isinstance(text, str) else text) if n.strip()]

@@ -77,7 +77,7 @@ def views_picture(images: dict[str, np.ndarray], scale: int = 2) -> np.ndarray:
 def main() -> None:
     import cv2
 
-    from schema import TASKS
+    from schema import TASKS, parse_tasks
     from sim import make_env
     from sim.tasks import TASKS as TASK_CLASSES
 
@@ -86,10 +86,10 @@ def main() -> None:
     ap.add_argument("--tasks", default=",".join(TASKS))
     ap.add_argument("--variations", action="store_true", help="also a row for each of a task's Table II variations")
     args = ap.parse_args()
-    tasks = args.tasks.split(",")
-    bad = [t for t in tasks if t not in TASKS]
-    if bad:
-        ap.error(f"unknown task {bad[0]!r}; allowed: {', '.join(TASKS)}")
+    try:
+        tasks = parse_tasks(args.tasks)
+    except ValueError as e:
+        ap.error(str(e))
     rows = []
     for task in tasks:
         for variation in (None, *TASK_CLASSES[task].variations) if args.variations else (None,):

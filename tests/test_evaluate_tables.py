@@ -6,6 +6,7 @@ import pytest
 from typer.testing import CliRunner
 
 import evaluate
+import schema
 
 
 def result(task, modalities, successes, seed, variation=None, episodes=10):
@@ -126,6 +127,14 @@ def test_table_command_reads_run_folders_and_writes_a_chart_only_when_asked(tmp_
 def test_bar_heights_tell_a_cell_never_run_from_a_measured_zero():
     heights = evaluate.bar_heights([[0.0, 0.0, 0.0], [], [2.0, 4.0]])
     assert heights[0] == 0.0 and np.isnan(heights[1]) and heights[2] == 3.0
+
+
+def test_parse_tasks_keeps_the_order_given_and_names_the_first_unknown_one():
+    assert schema.parse_tasks("usb, plug") == ["usb", "plug"]
+    with pytest.raises(ValueError, match="unknown task 'peg'; allowed: plug, usb, card, book"):
+        schema.parse_tasks("plug,peg,nut")
+    with pytest.raises(ValueError, match="unknown task ' , '"):
+        schema.parse_tasks(" , ")
 
 
 @pytest.mark.parametrize("args, message", [

@@ -470,6 +470,8 @@ def table(runs: list[Path] = typer.Argument(..., help="run folders (their eval/*
     if not results:
         raise typer.BadParameter("no evaluation results found; run `evaluate.py run` first", param_hint="RUNS")
     text, cells = table_one(results)
+    if cells and plot:  # drawn first: tables piped into `head` end the process at the first print past it
+        bar_chart(cells, plot)
     print(text)
     two = table_two(results)
     if two:
@@ -479,7 +481,6 @@ def table(runs: list[Path] = typer.Argument(..., help="run folders (their eval/*
         print("\nWhere each evaluation's rollouts went (lined up: in line with the holes or slot at the face at some step)\n"
               + runs_text)
     if cells and plot:
-        bar_chart(cells, plot)
         print(f"\nbar chart: {plot}")
 
 

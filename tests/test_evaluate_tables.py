@@ -124,6 +124,20 @@ def test_table_command_reads_run_folders_and_writes_a_chart_only_when_asked(tmp_
     assert sorted(tmp_path.rglob("*")) == before  # printing a table writes no file
 
 
+def test_chart_is_drawn_even_when_the_reader_of_the_tables_stops_early(tmp_path):
+    (tmp_path / "r0" / "eval").mkdir(parents=True)
+    (tmp_path / "r0" / "eval" / "in-domain.json").write_text(json.dumps(result("usb", ["cam", "wrist"], 3, 0)))
+
+    def closed_pipe(*args, **kwargs):  # what `evaluate.py table ... | head -1` meets at a print past the first
+        raise BrokenPipeError
+
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setattr("builtins.print", closed_pipe)
+        out = CliRunner().invoke(evaluate.app, ["table", str(tmp_path / "r0"), "--plot", str(tmp_path / "t.png")])
+    assert isinstance(out.exception, BrokenPipeError)
+    assert (tmp_path / "t.png").stat().st_size > 1000
+
+
 def test_bar_heights_tell_a_cell_never_run_from_a_measured_zero():
     heights = evaluate.bar_heights([[0.0, 0.0, 0.0], [], [2.0, 4.0]])
     assert heights[0] == 0.0 and np.isnan(heights[1]) and heights[2] == 3.0

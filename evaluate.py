@@ -551,7 +551,8 @@ def reproduce(
     seeds: int = typer.Option(None, help="training seeds per row [default 3; quick 1]"),
     preset: str = typer.Option(None, help="model preset [default paper; quick: quick]"),
     workers: int = typer.Option(2, help="processes for recording and evaluation"),
-    root: Path = typer.Option(Path("outputs/reproduce"), help="where demos, runs and tables go"),
+    root: Path = typer.Option(Path("outputs/reproduce"), help="where demos, runs and tables go; the table and "
+                                    "its chart cover every run evaluated under it"),
     variations: bool = typer.Option(False, help="also evaluate every run on each of its task's variations "
                                     "(Table II); narrow the rows with --rows, e.g. 'cam,wrist;cam,wrist,skin'"),
 ):
@@ -573,7 +574,7 @@ def reproduce(
             raise typer.BadParameter(f"row {r!r}: {e}", param_hint="--rows")
     from sim.tasks import TASKS
 
-    tic, run_dirs = time.time(), []
+    tic = time.time()
     for task in scope["tasks"]:
         task_rows = scope["rows"] + (DIGIT_ROWS if not quick and not rows and task in ("plug", "usb") else [])
         skin = NEW_SKIN_TASKS.get(task, 0)
@@ -586,7 +587,6 @@ def reproduce(
                 mods = schema.parse_modalities(r)
                 store = root / "demos" / f"{task}{'-digit' if 'digit' in mods else ''}.zarr"
                 run_dir = root / "runs" / f"{task}_{'-'.join(mods)}_{scope['preset']}_s{seed}"
-                run_dirs.append(run_dir)
                 if not (run_dir / "eval" / f"{result_name(skin_instance=skin)}.json").exists():
                     # (evaluated means trained too: a finished run does not even reload its demos)
                     stage(["train.py", "--data", str(store), "--modalities", ",".join(mods), "--preset",
@@ -598,7 +598,10 @@ def reproduce(
                     if not (run_dir / "eval" / f"{result_name(v, skin_instance=skin)}.json").exists():
                         stage(["evaluate.py", "run", "--ckpt", str(run_dir), "--variation", v, "--workers",
                                str(workers)], f"evaluate {run_dir.name} on {v}")
-    stage(["evaluate.py", "table", *map(str, run_dirs), "--plot", str(root / "table1.png")], "table")
+    # The table covers every run under root, not only this call's: a study run in pieces (a task or a row at a
+    # time) keeps one table and chart.
+    evaluated = sorted(d for d in (root / "runs").glob("*") if any((d / "eval").glob("*.json")))
+    stage(["evaluate.py", "table", *map(str, evaluated), "--plot", str(root / "table1.png")], "table")
     print(f"reproduce finished in {(time.time() - tic) / 60:.1f} min; outputs under {root}")
 
 

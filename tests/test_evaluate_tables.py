@@ -1,5 +1,6 @@
 """Table aggregation on hand-made results: means, sample stds, layout, Table II, sensor comparison."""
 import json
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -80,6 +81,24 @@ def test_reproduce_with_variations_evaluates_only_the_missing_ones(tmp_path, mon
     assert evaluated == [(row, v) for row in ("cam-wrist", "cam-wrist-skin") for v in ("ground-pin", "shape", "size")]
     assert calls[-1][:2] == ["evaluate.py", "table"] and not any(c[0] == "train.py" for c in calls)
 
+
+
+def test_reproduce_tables_every_run_evaluated_under_its_root(tmp_path, monkeypatch):
+    """A study run a row at a time keeps one table and chart: runs of earlier calls are tabled too, runs
+    never evaluated (a training stopped early) are not."""
+    calls = []
+    monkeypatch.setattr(evaluate, "stage", lambda cmd, label: calls.append(cmd))
+    (tmp_path / "demos" / "plug.zarr").mkdir(parents=True)
+    for row in ("cam", "cam-wrist", "cam-wrist-skin"):  # cam: an earlier call's row
+        evals = tmp_path / "runs" / f"plug_{row}_quick_s0" / "eval"
+        evals.mkdir(parents=True)
+        (evals / f"{evaluate.result_name()}.json").write_text("{}")
+    (tmp_path / "runs" / "plug_cam-skin_quick_s0" / "checkpoints").mkdir(parents=True)  # trained, not evaluated
+    result = CliRunner().invoke(evaluate.app, ["reproduce", "--quick", "--root", str(tmp_path)])
+    assert result.exit_code == 0, result.output
+    tabled = [Path(a).name for a in calls[-1][2:] if not a.startswith("--") and not a.endswith(".png")]
+    assert calls[-1][:2] == ["evaluate.py", "table"]
+    assert tabled == ["plug_cam-wrist-skin_quick_s0", "plug_cam-wrist_quick_s0", "plug_cam_quick_s0"]
 
 def rollout_row(success, lined_up, closest, offset=None, path=None, command=None, toward=None):
     row = {"success": success, "lined_up": lined_up, "closest_mm": closest}

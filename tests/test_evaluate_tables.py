@@ -82,7 +82,6 @@ def test_reproduce_with_variations_evaluates_only_the_missing_ones(tmp_path, mon
     assert calls[-1][:2] == ["evaluate.py", "table"] and not any(c[0] == "train.py" for c in calls)
 
 
-
 def test_reproduce_tables_every_run_evaluated_under_its_root(tmp_path, monkeypatch):
     """A study run a row at a time keeps one table and chart: runs of earlier calls are tabled too, runs
     never evaluated (a training stopped early) are not."""
@@ -96,9 +95,10 @@ def test_reproduce_tables_every_run_evaluated_under_its_root(tmp_path, monkeypat
     (tmp_path / "runs" / "plug_cam-skin_quick_s0" / "checkpoints").mkdir(parents=True)  # trained, not evaluated
     result = CliRunner().invoke(evaluate.app, ["reproduce", "--quick", "--root", str(tmp_path)])
     assert result.exit_code == 0, result.output
-    tabled = [Path(a).name for a in calls[-1][2:] if not a.startswith("--") and not a.endswith(".png")]
-    assert calls[-1][:2] == ["evaluate.py", "table"]
+    assert calls[-1][:2] == ["evaluate.py", "table"] and calls[-1][-2:] == ["--plot", str(tmp_path / "table1.png")]
+    tabled = [Path(a).name for a in calls[-1][2:-2]]
     assert tabled == ["plug_cam-wrist-skin_quick_s0", "plug_cam-wrist_quick_s0", "plug_cam_quick_s0"]
+
 
 def rollout_row(success, lined_up, closest, offset=None, path=None, command=None, toward=None):
     row = {"success": success, "lined_up": lined_up, "closest_mm": closest}

@@ -195,7 +195,7 @@ class BookTask(Task):
     name = "book"
     variations = ("5-books", "11-books")
     max_steps = 600  # the pull out against the neighbours' friction runs at ~8 mm/s
-    start_pos = (0.45, 0.0, 0.34)  # over the rack: the wrist camera sees which book is red from the start
+    start_pos = (0.38, 0.0, 0.32)
     opening = 0.045  # m: clears the thickest book
 
     def __init__(self):

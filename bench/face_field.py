@@ -49,13 +49,20 @@ def face_steps(store: EpisodeStore) -> dict:
     return {k: np.concatenate(v) for k, v in rows.items()}
 
 
+def nearest(distances: np.ndarray, k: int) -> np.ndarray:
+    """Indices of the k smallest distances and of every one tied with the k-th: where many rows share one
+    place (every demo's first step, from one start), which of them count must not depend on their order."""
+    kth = np.partition(distances, min(k, len(distances)) - 1)[min(k, len(distances)) - 1]
+    return np.flatnonzero(distances <= kth)
+
+
 def neighbour_means(features: np.ndarray, moves: np.ndarray, episodes: np.ndarray, k: int) -> np.ndarray:
     """Per row, the mean move of its k nearest rows in feature space among the OTHER episodes."""
     out = np.zeros_like(moves)
     for j in range(len(features)):
         other = np.flatnonzero(episodes != episodes[j])
         d = np.linalg.norm(features[other] - features[j], axis=1)
-        out[j] = moves[other[np.argsort(d, kind="stable")[:k]]].mean(0)
+        out[j] = moves[other[nearest(d, k)]].mean(0)
     return out
 
 

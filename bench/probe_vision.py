@@ -44,9 +44,8 @@ def heading(proprio: np.ndarray) -> np.ndarray:
     return np.arctan2(r[:, 1, 0], r[:, 0, 0])
 
 
-def labels(store: EpisodeStore, demos: sampling.Demos) -> dict[str, tuple[np.ndarray, str]]:
-    """Per step: name -> (target, unit): the fixture's xy on the table (book: the red book's spine) and
-    relative to the TCP (m); plug, usb and card also its yaw relative to the hand's heading (rad)."""
+def fixture_places(store: EpisodeStore) -> np.ndarray:
+    """Per episode: the fixture's x, y on the table (m) and yaw (rad); book: the red book's spine, yaw 0."""
     book = store.attrs["task"] == "book"
 
     def place(config):  # a book configuration holds the row's order, the others the fixture's pose
@@ -56,13 +55,18 @@ def labels(store: EpisodeStore, demos: sampling.Demos) -> dict[str, tuple[np.nda
         return f["x"], f["y"], np.radians(f["yaw_deg"])
 
     try:
-        fixture = np.array([place(store.meta(i)["info"]["config"]) for i in range(len(store))])
+        return np.array([place(store.meta(i)["info"]["config"]) for i in range(len(store))])
     except KeyError:
         raise ValueError(f"{store.path}: its episodes carry no fixture position (info.config.fixture) or book "
                          "order (info.config.order): record them with record.py") from None
-    on_table = fixture[demos.episode]
+
+
+def labels(store: EpisodeStore, demos: sampling.Demos) -> dict[str, tuple[np.ndarray, str]]:
+    """Per step: name -> (target, unit): the fixture's xy on the table (book: the red book's spine) and
+    relative to the TCP (m); plug, usb and card also its yaw relative to the hand's heading (rad)."""
+    on_table = fixture_places(store)[demos.episode]
     out = {"xy on the table": (on_table[:, :2], "m"), "xy from the hand": (on_table[:, :2] - demos.proprio[:, :2], "m")}
-    if not book:
+    if store.attrs["task"] != "book":
         out["yaw from the hand"] = (wrap(on_table[:, 2] - heading(demos.proprio))[:, None], "rad")
     return out
 

@@ -12,6 +12,10 @@ would execute is compared with the expert's, per phase of the episode:
     approach  before the skin first feels a touch (a reading more than TOUCH_UT from its baseline)
     face      from the touch while the hand stays within FACE_MM of the height it touched at: the search
     home      after the last step at that height: the push home
+    start     the approach's steps before the hand has moved STILL_MM from its start: where only the
+              scene says which way to go (the hand's own place does not yet)
+    drag      book: from the touch to the gripper's first opening: the press and the pivoting drag
+    grasp     book: after it: open, reach round the tilted book, close, pull it out
 
 For each phase: the expert's and the policy's median lateral speed (mm per step; the policy's also from
 its newest chunk alone, without the ensemble), how well their lateral moves agree in direction (mean
@@ -20,8 +24,8 @@ previous lateral move each carries on with (follow-on: a slide goes on the way i
 the expert's is well above 0; a policy far below it averages the slides away), and both median
 vertical moves (mm per step: pressing on the face holds still, pushing home goes down; the arm's
 target integrates a policy's dz, so a small steady dz at the face presses to the arm's force cap). Plug and
-usb only: the tasks with a face to search. The phases are read from the store's skin, which every
-AnySkin recording holds whatever the policy reads.
+usb: the face phases; book: the approach, its start and book's own two (no face to search). The phases are read from the store's skin, which every AnySkin recording holds
+whatever the policy reads.
 """
 import sys
 from pathlib import Path
@@ -38,10 +42,13 @@ import visk  # noqa: E402
 from data.store import EpisodeStore, StoreError  # noqa: E402
 
 FACE_TASKS = ("plug", "usb")
+TASKS = (*FACE_TASKS, "book")
 TOUCH_UT = 40.0  # free approach 6-16 uT from baseline, pressed on the face 20-230 (usb demos, seed 0)
 FACE_MM = 1.0  # the hand's height wavers ~1 mm at the face (a catch, a push that stalls); home is deeper
 MOVING_MM = 0.3  # a lateral move per step below this has no direction worth comparing
 PHASES = ("approach", "face", "home")
+GRIPPER = schema.ACTION_FIELDS.index("gripper")  # absolute: 0 open .. 1 closed
+STILL_MM = 10.0  # the hand this near its start has not yet shown, by where it is, which way it goes
 
 
 def phases(skin: np.ndarray, z: np.ndarray) -> np.ndarray:
@@ -100,7 +107,7 @@ def open_skin_store(path, param_hint: str) -> EpisodeStore:
     return store
 
 
-def main(ckpt: list[Path] = typer.Option(..., help="run folders or checkpoints of plug or usb policies"),
+def main(ckpt: list[Path] = typer.Option(..., help="run folders or checkpoints of plug, usb or book policies"),
          split: str = typer.Option("val", help="the run's validation episodes (val) or its training ones (train)")):
     if split not in ("val", "train"):
         raise typer.BadParameter(f"unknown split {split!r}; allowed: val, train", param_hint="--split")
@@ -109,22 +116,30 @@ def main(ckpt: list[Path] = typer.Option(..., help="run folders or checkpoints o
           "|---|---|---|---|---|---|---|---|---|---|---|---|")
     for path in ckpt:
         info = evaluate.checkpoint_info(path)
-        if info["task"] not in FACE_TASKS:
-            raise typer.BadParameter(f"{path}: task {info['task']!r} has no face to search; allowed: "
-                                     f"{', '.join(FACE_TASKS)}", param_hint="--ckpt")
+        if info["task"] not in TASKS:
+            raise typer.BadParameter(f"{path}: task {info['task']!r} has no approach to a touch to replay; "
+                                     f"allowed: {', '.join(TASKS)}", param_hint="--ckpt")
+        shown = (*PHASES, "start") if info["task"] in FACE_TASKS else ("approach", "start", "drag", "grasp")
         run = torch.load(info["path"], map_location="cpu", weights_only=True)["run"]
         runner = visk.Runner(info["path"])
-        rows = {name: ([], [], [], []) for name in PHASES}  # expert, executed, newest, expert's previous moves
+        rows = {name: ([], [], [], []) for name in shown}  # expert, executed, newest, expert's previous moves
         for data, ids in zip(run["data"], run[f"{split}_episodes"]):
             store = open_skin_store(data, "--ckpt")
             for i in tqdm(ids, desc=f"replay {Path(info['run_dir']).name}", leave=False):
                 episode = store.episode(int(i), keys=sorted({"action", "proprio", schema.SKIN, *runner.keys}))
                 executed, newest = replay(runner, episode)
                 label = phases(episode[schema.SKIN], episode["proprio"][:, 2])
+                hand = episode["proprio"][:, :3]
+                masks = {name: label == k for k, name in enumerate(PHASES)}
+                masks["start"] = masks["approach"] & (np.linalg.norm(hand - hand[0], axis=1) * 1000 < STILL_MM)
+                gripper = episode["action"][:, GRIPPER]
+                opened = np.flatnonzero(gripper != gripper[0])
+                masks["drag"] = (label > 0) & (np.arange(len(label)) < (opened[0] if len(opened) else len(label)))
+                masks["grasp"] = (label > 0) & ~masks["drag"]
                 previous = np.concatenate([np.zeros_like(episode["action"][:1]), episode["action"][:-1]])
-                for k, name in enumerate(PHASES):
+                for name in shown:
                     for moves, source in zip(rows[name], (episode["action"], executed, newest, previous)):
-                        moves.append(source[label == k, :3])
+                        moves.append(source[masks[name], :3])
         for name, (expert, executed, newest, previous) in rows.items():
             expert, executed, newest, previous = (np.concatenate(m) for m in (expert, executed, newest, previous))
             if not len(expert):

@@ -88,3 +88,10 @@ def test_bad_input_exits_2(tmp_path):
     assert CliRunner().invoke(cli(), ["--data", str(path), "--neighbours", "0"]).exit_code == 2
     missing = CliRunner().invoke(cli(), ["--data", str(tmp_path / "nothing.zarr")])
     assert missing.exit_code == 2
+
+
+def test_rows_tied_with_the_kth_nearest_all_count():
+    d = np.array([0.0, 0.0, 0.0, 0.0, 1.0])  # four rows at one place (every demo's first step)
+    np.testing.assert_array_equal(face_field.nearest(d, 2), [0, 1, 2, 3])
+    np.testing.assert_array_equal(face_field.nearest(np.array([3.0, 1.0, 2.0]), 2), [1, 2])
+    np.testing.assert_array_equal(face_field.nearest(np.array([3.0, 1.0]), 5), [0, 1])  # k beyond the rows

@@ -68,10 +68,12 @@ def test_a_tiny_run_replays_its_validation_episodes_as_a_rollout_would(tmp_path)
     out = CliRunner().invoke(cli(), ["--ckpt", str(tmp_path / "tiny"), "--split", "train"])
     assert out.exit_code == 0, out.output
     rows = [line[line.index("| tiny |"):].split(" | ") for line in out.output.splitlines() if "| tiny |" in line]
-    assert {"approach", "face"} <= {r[1] for r in rows}  # the synthetic skin is pressed from step 5 on
+    assert {"approach", "face", "start"} <= {r[1] for r in rows}  # the synthetic skin is pressed from step 5 on
     assert all(len(r) == 12 for r in rows)  # run, phase, steps, 5 lateral measures, 2 follow-ons, 2 vertical
-    assert sum(int(r[2]) for r in rows) == sum(len(EpisodeStore.open(store).episode(int(i))["action"])
-                                               for i in EpisodeStore.open(store).split(0.1, 0)[0])
+    steps = {r[1]: int(r[2]) for r in rows}
+    assert 0 < steps["start"] <= steps["approach"]  # the start is the approach's first steps
+    assert sum(steps.values()) - steps["start"] == sum(len(EpisodeStore.open(store).episode(int(i))["action"])
+                                                       for i in EpisodeStore.open(store).split(0.1, 0)[0])
 
 
 def test_bad_input_is_a_usage_error(tmp_path):
@@ -83,6 +85,18 @@ def test_bad_input_is_a_usage_error(tmp_path):
         card.append_episode(synthetic_episode(card.key_spec, rng, 12), seed=i, success=True)
     assert run_train(*train_args(tmp_path / "card.zarr", tmp_path / "card", 1)).exit_code == 0
     out = CliRunner().invoke(cli(), ["--ckpt", str(tmp_path / "card")])
-    assert out.exit_code == 2 and "no face to search" in out.output
+    assert out.exit_code == 2 and "no approach to a touch to replay" in out.output
     out = CliRunner().invoke(cli(), ["--ckpt", str(tmp_path / "card"), "--split", "test"])
     assert out.exit_code == 2 and "unknown split 'test'" in out.output
+
+
+def test_a_book_run_replays_its_approach_and_its_drag(tmp_path):
+    book = EpisodeStore.create(tmp_path / "book.zarr", task="book", sensors=("skin",), camera_hz=10)
+    rng = np.random.default_rng(0)
+    for i in range(3):
+        book.append_episode(synthetic_episode(book.key_spec, rng, 12), seed=i, success=True)
+    assert run_train(*train_args(tmp_path / "book.zarr", tmp_path / "book", 1)).exit_code == 0
+    out = CliRunner().invoke(cli(), ["--ckpt", str(tmp_path / "book"), "--split", "train"])
+    assert out.exit_code == 0, out.output
+    phases = {line[line.index("| book |"):].split(" | ")[1] for line in out.output.splitlines() if "| book |" in line}
+    assert phases == {"approach", "start", "drag"}  # the synthetic gripper never opens: no grasp

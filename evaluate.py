@@ -17,8 +17,10 @@ less than friction lets through stalls), i.e. where the policy searched and how 
 and touch_toward_mm: how far off the pins were when the held object first touched the fixture, and the
 median component towards the holes of the sideways moves commanded in the 3 s after (negative: away),
 i.e. whether what the policy felt sent it on to the holes or held it where it landed; book instead:
-tilt_deg and out_mm, the target book's largest tilt and how far its back came out of the rack, and
-other_tilt_deg and other_out_mm, the same for whichever other book went furthest) and the
+tilt_deg and out_mm, the target book's largest tilt and how far its back came out of the rack,
+other_tilt_deg and other_out_mm, the same for whichever other book went furthest, and press_n, the
+largest force of the hand on the target book before the policy first opens the gripper: the press
+that pivots it, which too weak lets it fall back upright) and the
 aggregate (successes out of the episodes run, seeds, skin instance). The tables count an evaluation of
 the held-out set only when it ran all of its configurations, and never a diagnostic run.
 """
@@ -105,6 +107,7 @@ def rollout(job: dict) -> dict:
     at_face, commanded = [], []  # plug, usb: the pins' offset from their holes (fixture plane), sideways command
     first_touch, after_touch = None, []  # plug, usb: that offset when the fixture is first touched; the commands after
     furthest = {}  # book: the largest tilt and pull-out of the target book and of the others (scene.progress())
+    press, opened = -np.inf, False  # book: the hand's largest force on the target book before it first opens
     frames = [] if job["video"] else None
     try:
         obs, _ = env.reset(config=job["config"], seed=job["seed"])
@@ -122,8 +125,11 @@ def rollout(job: dict) -> dict:
                 raise FloatingPointError("the policy produced a non-finite action")
             if first_touch is not None and len(after_touch) < TOUCH_STEPS:
                 after_touch.append(action[:2])
+            opened |= bool(action[schema.GRIPPER] < 0.5)
             obs, _, terminated, truncated, info = env.step(action)
             steps += 1
+            if hasattr(env.task.scene, "hand_force") and not opened:
+                press = max(press, env.task.scene.hand_force())
             if hasattr(env.task.scene, "measure"):
                 m = env.task.scene.measure()
                 if first_touch is None and m.get("touch") and "offset" in m:
@@ -148,7 +154,8 @@ def rollout(job: dict) -> dict:
               **({"lined_up": bool(closest <= env.task.scene.tol)} if hasattr(env.task.scene, "measure") else {}),
               "deepest_mm": round(deepest * 1000, 2) if np.isfinite(deepest) else None,
               **face_search(at_face, commanded), **touch_response(first_touch, after_touch),
-              **{k: round(float(v), 1) for k, v in furthest.items()}}
+              **{k: round(float(v), 1) for k, v in furthest.items()},
+              **({"press_n": round(float(press), 1)} if np.isfinite(press) else {})}
     if frames:
         from data.video import write_episode_video
 

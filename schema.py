@@ -43,6 +43,7 @@ PROPRIO_REFERENCE_QUAT = (1.0, 0.0, 0.0, 0.0)  # xyzw: TCP z pointing down, worl
 PROPRIO_DIM = len(PROPRIO_FIELDS)
 ACTION_FIELDS = ("dx", "dy", "dz", "rx", "ry", "rz", "gripper")  # m, rotation vector (rad), 0 open..1 closed
 ACTION_DIM = len(ACTION_FIELDS)
+GRIPPER = ACTION_FIELDS.index("gripper")  # the action's absolute gripper command
 CHUNK = 10  # actions predicted per policy call
 
 # --- modalities for --modalities ------------------------------------------------------

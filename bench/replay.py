@@ -47,7 +47,6 @@ TOUCH_UT = 40.0  # free approach 6-16 uT from baseline, pressed on the face 20-2
 FACE_MM = 1.0  # the hand's height wavers ~1 mm at the face (a catch, a push that stalls); home is deeper
 MOVING_MM = 0.3  # a lateral move per step below this has no direction worth comparing
 PHASES = ("approach", "face", "home")
-GRIPPER = schema.ACTION_FIELDS.index("gripper")  # absolute: 0 open .. 1 closed
 STILL_MM = 10.0  # the hand this near its start has not yet shown, by where it is, which way it goes
 
 
@@ -132,7 +131,7 @@ def main(ckpt: list[Path] = typer.Option(..., help="run folders or checkpoints o
                 hand = episode["proprio"][:, :3]
                 masks = {name: label == k for k, name in enumerate(PHASES)}
                 masks["start"] = masks["approach"] & (np.linalg.norm(hand - hand[0], axis=1) * 1000 < STILL_MM)
-                gripper = episode["action"][:, GRIPPER]
+                gripper = episode["action"][:, schema.GRIPPER]
                 opened = np.flatnonzero(gripper != gripper[0])
                 masks["drag"] = (label > 0) & (np.arange(len(label)) < (opened[0] if len(opened) else len(label)))
                 masks["grasp"] = (label > 0) & ~masks["drag"]

@@ -131,3 +131,19 @@ def test_touch_response_is_the_move_towards_the_holes_after_the_first_touch():
     assert touch_response(None, []) == {} and touch_response(off, []) == {}
     # world xy commands are projected on fixture-plane offsets: right only while those fixtures are never yawed
     assert TASKS["plug"].yaw_deg == TASKS["usb"].yaw_deg == (0.0, 0.0)
+
+
+def test_a_book_rollout_reports_how_far_the_books_came_and_how_hard_the_red_one_was_pressed(tmp_path):
+    from data.store import EpisodeStore
+    from tests.test_train import synthetic_episode
+
+    book = EpisodeStore.create(tmp_path / "book.zarr", task="book", sensors=("skin",), camera_hz=10)
+    rng = np.random.default_rng(0)
+    for i in range(3):
+        book.append_episode(synthetic_episode(book.key_spec, rng, 12), seed=i, success=True)
+    assert run_train(*train_args(tmp_path / "book.zarr", tmp_path / "run", 1)).exit_code == 0
+    result = evaluate_run("--ckpt", tmp_path / "run", "--episodes", 1, "--max-steps", 3)
+    assert result.exit_code == 0, result.output
+    (row,) = json.loads(next((tmp_path / "run" / "eval").glob("*.json")).read_text())["results"]
+    assert row["tilt_deg"] < 1.0 and row["other_tilt_deg"] < 1.0 and row["out_mm"] < 0  # three steps off the shelf
+    assert row["press_n"] == 0.0  # the demos' gripper stays closed, so it is measured, and nothing touched the book

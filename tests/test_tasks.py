@@ -357,3 +357,22 @@ def test_every_variation_builds(name):
         world.step(30)
         assert task.status(world) == (False, None), v
         p.disconnect(client)
+
+
+def test_book_hand_force_counts_what_presses_the_red_book_not_its_neighbours_squeeze():
+    # one engine step per physics step, as the workcell steps them: with numSubSteps the engine reports
+    # the last substep's share of a contact force
+    client, _ = physics(substeps=1)
+    task = BookTask()
+    scene = task.spawn(client, task.held_out_configs()[0], None)
+    step(client, scene, 60)  # the bookend's squeeze settles: the neighbours press the red book sideways
+    assert scene.hand_force() == pytest.approx(0.0, abs=1e-6)
+    book = scene.books[scene.target]
+    top = p.getAABB(book, physicsClientId=client)[1][2]
+    y = p.getBasePositionAndOrientation(book, physicsClientId=client)[0][1]
+    weight = p.createMultiBody(1.0, p.createCollisionShape(p.GEOM_BOX, halfExtents=(0.01, 0.005, 0.005),
+                                                           physicsClientId=client),
+                               basePosition=(BOOK_FRONT + 0.03, y, top + 0.006), physicsClientId=client)
+    step(client, scene, 120)  # a 1 kg block comes to rest on its top
+    assert scene.hand_force() == pytest.approx(9.81, rel=0.1)
+    p.disconnect(client)

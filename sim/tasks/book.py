@@ -132,6 +132,15 @@ class RackScene:
                 "other_tilt_deg": max(tilt(self.client, b) for b in others), "other_out_mm": max(map(out_mm, others))}
 
 
+    def hand_force(self) -> float:
+        """N: the normal force on the target book from bodies that are not the shelf (the hand's fingers):
+        the expert's press lands at ~12 N and eases as the book pivots; the squeeze of its neighbours is
+        not counted."""
+        shelf = {self.rack, self.bookend, *self.books.values()}
+        return float(sum(c[9] for c in p.getContactPoints(bodyA=self.books[self.target], physicsClientId=self.client)
+                         if c[2] not in shelf))
+
+
 def world_corners(client: int, body: int) -> np.ndarray:
     pos, quat = pose(client, body)
     shape = p.getCollisionShapeData(body, -1, physicsClientId=client)[0]

@@ -134,14 +134,8 @@ def test_touch_response_is_the_move_towards_the_holes_after_the_first_touch():
 
 
 def test_a_book_rollout_reports_how_far_the_books_came_and_how_hard_the_red_one_was_pressed(tmp_path):
-    from data.store import EpisodeStore
-    from tests.test_train import synthetic_episode
-
-    book = EpisodeStore.create(tmp_path / "book.zarr", task="book", sensors=("skin",), camera_hz=10)
-    rng = np.random.default_rng(0)
-    for i in range(3):
-        book.append_episode(synthetic_episode(book.key_spec, rng, 12), seed=i, success=True)
-    assert run_train(*train_args(tmp_path / "book.zarr", tmp_path / "run", 1)).exit_code == 0
+    book = make_store(tmp_path / "book.zarr", episodes=3, length=12, task="book")
+    assert run_train(*train_args(book, tmp_path / "run", 1)).exit_code == 0
     result = evaluate_run("--ckpt", tmp_path / "run", "--episodes", 1, "--max-steps", 3)
     assert result.exit_code == 0, result.output
     (row,) = json.loads(next((tmp_path / "run" / "eval").glob("*.json")).read_text())["results"]

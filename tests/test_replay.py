@@ -8,7 +8,7 @@ import schema
 import visk
 from bench import replay
 from data.store import EpisodeStore
-from tests.test_train import make_store, run_train, synthetic_episode, train_args
+from tests.test_train import make_store, run_train, train_args
 
 
 def skin_windows(change_ut):
@@ -79,11 +79,8 @@ def test_a_tiny_run_replays_its_validation_episodes_as_a_rollout_would(tmp_path)
 def test_bad_input_is_a_usage_error(tmp_path):
     bad = CliRunner().invoke(cli(), ["--ckpt", str(tmp_path / "nothing")])
     assert bad.exit_code == 2 and "no checkpoint at" in bad.output
-    card = EpisodeStore.create(tmp_path / "card.zarr", task="card", sensors=("skin",), camera_hz=10)
-    rng = np.random.default_rng(0)
-    for i in range(3):
-        card.append_episode(synthetic_episode(card.key_spec, rng, 12), seed=i, success=True)
-    assert run_train(*train_args(tmp_path / "card.zarr", tmp_path / "card", 1)).exit_code == 0
+    card = make_store(tmp_path / "card.zarr", episodes=3, length=12, task="card")
+    assert run_train(*train_args(card, tmp_path / "card", 1)).exit_code == 0
     out = CliRunner().invoke(cli(), ["--ckpt", str(tmp_path / "card")])
     assert out.exit_code == 2 and "no approach to a touch to replay" in out.output
     out = CliRunner().invoke(cli(), ["--ckpt", str(tmp_path / "card"), "--split", "test"])
@@ -91,11 +88,8 @@ def test_bad_input_is_a_usage_error(tmp_path):
 
 
 def test_a_book_run_replays_its_approach_and_its_drag(tmp_path):
-    book = EpisodeStore.create(tmp_path / "book.zarr", task="book", sensors=("skin",), camera_hz=10)
-    rng = np.random.default_rng(0)
-    for i in range(3):
-        book.append_episode(synthetic_episode(book.key_spec, rng, 12), seed=i, success=True)
-    assert run_train(*train_args(tmp_path / "book.zarr", tmp_path / "book", 1)).exit_code == 0
+    book = make_store(tmp_path / "book.zarr", episodes=3, length=12, task="book")
+    assert run_train(*train_args(book, tmp_path / "book", 1)).exit_code == 0
     out = CliRunner().invoke(cli(), ["--ckpt", str(tmp_path / "book"), "--split", "train"])
     assert out.exit_code == 0, out.output
     phases = {line[line.index("| book |"):].split(" | ")[1] for line in out.output.splitlines() if "| book |" in line}

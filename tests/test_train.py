@@ -45,8 +45,8 @@ def synthetic_episode(spec: dict, rng, length: int) -> dict:
     return ep
 
 
-def make_store(path, episodes=12, length=20, sensors=("skin",), camera_hz=10, seed=0):
-    store = EpisodeStore.create(path, task="plug", sensors=sensors, camera_hz=camera_hz)
+def make_store(path, episodes=12, length=20, sensors=("skin",), camera_hz=10, seed=0, task="plug"):
+    store = EpisodeStore.create(path, task=task, sensors=sensors, camera_hz=camera_hz)
     rng = np.random.default_rng(seed)
     for i in range(episodes):
         store.append_episode(synthetic_episode(store.key_spec, rng, length + i % 3), seed=i, success=True)

@@ -24,8 +24,8 @@ previous lateral move each carries on with (follow-on: a slide goes on the way i
 the expert's is well above 0; a policy far below it averages the slides away), and both median
 vertical moves (mm per step: pressing on the face holds still, pushing home goes down; the arm's
 target integrates a policy's dz, so a small steady dz at the face presses to the arm's force cap). Plug and
-usb: the face phases; book: the approach, its start and book's own two (no face to search). The phases are read from the store's skin, which every AnySkin recording holds
-whatever the policy reads.
+usb: approach, face, home and start; book (no face to search): approach, start, drag and grasp. The phases
+are read from the store's skin, which every AnySkin recording holds whatever the policy reads.
 """
 import sys
 from pathlib import Path

@@ -39,10 +39,10 @@ READERS = ("hand only", "hand from the fixture")
 
 
 def approach_steps(store: EpisodeStore) -> dict:
-    """Every approach step of every demo: the hand's position and the expert's commanded move (mm), the
-    fixture's xy (mm, zero height) and the episode; also each demo's start (mm)."""
+    """Every approach step of every demo: the hand's position and the expert's commanded move (mm) and the
+    episode; also each demo's start and its fixture's xy (mm)."""
     fixture = fixture_places(store)[:, :2] * 1000
-    rows = {"hand": [], "move": [], "fixture": [], "episode": [], "still": []}
+    rows = {"hand": [], "move": [], "episode": [], "still": []}
     starts = []
     for i in range(len(store)):
         ep = store.episode(i, keys=["action", "proprio", schema.SKIN])
@@ -51,7 +51,6 @@ def approach_steps(store: EpisodeStore) -> dict:
         steps = np.flatnonzero(label == 0) if (label > 0).any() else np.arange(0)  # never touched: no approach
         rows["hand"].append(hand[steps])
         rows["move"].append(ep["action"][steps, :3].astype(np.float64) * 1000)
-        rows["fixture"].append(np.tile(np.r_[fixture[i], 0.0], (len(steps), 1)))
         rows["episode"].append(np.full(len(steps), i))
         rows["still"].append(np.linalg.norm(hand[steps] - hand[0], axis=1) < STILL_MM)
         starts.append(hand[0])
@@ -59,8 +58,9 @@ def approach_steps(store: EpisodeStore) -> dict:
             "fixture_xy": fixture}
 
 
-def features(hand: np.ndarray, fixture: np.ndarray, reader: str) -> np.ndarray:
-    return hand if reader == READERS[0] else hand - fixture
+def features(hand: np.ndarray, fixture_xy: np.ndarray, reader: str) -> np.ndarray:
+    """The reader's features of hand positions (mm): as they are, or relative to the fixture (at zero height)."""
+    return hand if reader == READERS[0] else hand - np.c_[fixture_xy, np.zeros(len(fixture_xy))]
 
 
 def follow(start: np.ndarray, fixture: np.ndarray, touch_z: float, rows: dict, episode: int, reader: str, k: int,
@@ -69,13 +69,14 @@ def follow(start: np.ndarray, fixture: np.ndarray, touch_z: float, rows: dict, e
     reader's features until at `touch_z` (mm) or `steps` taken: the end position (mm) and the last step's
     sideways speed (mm/step)."""
     other = rows["episode"] != episode
-    table, moves = features(rows["hand"][other], rows["fixture"][other], reader), rows["move"][other]
-    here, fix = start.copy(), np.r_[fixture, 0.0]
+    at = rows["fixture_xy"][rows["episode"][other]]
+    table, moves = features(rows["hand"][other], at, reader), rows["move"][other]
+    here = start.copy()
     step = np.zeros(3)
     for _ in range(steps):
         if here[2] <= touch_z:
             break
-        d = np.linalg.norm(table - features(here, fix, reader), axis=1)
+        d = np.linalg.norm(table - features(here[None], fixture[None], reader), axis=1)
         step = moves[nearest(d, k)].mean(0)
         here = here + step
     return here, float(np.linalg.norm(step[:2]))
@@ -110,8 +111,8 @@ def main(data: Path = typer.Option(..., help="an AnySkin episode store recorded 
           "| followed: end from the demo's touch, median mm | 90th pct mm | last step mm/step "
           "| the ends' mean x, y, z mm | their spread in x, y mm |\n|---|---|---|---|---|---|---|---|")
     for reader in READERS:
-        predicted = neighbour_means(features(rows["hand"], rows["fixture"], reader), rows["move"],
-                                    rows["episode"], neighbours)
+        at = rows["fixture_xy"][rows["episode"]]
+        predicted = neighbour_means(features(rows["hand"], at, reader), rows["move"], rows["episode"], neighbours)
         ends, speeds = zip(*(follow(rows["start"][i], rows["fixture_xy"][i], touch[i, 2], rows, i, reader,
                                     neighbours, longest) for i in demos))
         ends = np.array(ends)

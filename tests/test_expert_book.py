@@ -20,7 +20,7 @@ def test_book_expert_pulls_a_held_out_book(book_env):
     r = run_episode(book_env, book_env.task.held_out_configs()[1], seed=1)
     assert r["success"] and r["failure"] is None, (r["failure"], r["phase"])
     visited = [ph for i, ph in enumerate(r["phases"]) if i == 0 or r["phases"][i - 1] != ph]
-    assert visited == ["approach", "descend", "press", "pivot", "open", "reach", "grasp", "lift", "pull"]
+    assert visited == ["approach", "descend", "pivot", "open", "reach", "grasp", "lift", "pull"]
 
 
 def test_book_expert_tries_again_when_the_book_falls_back(book_env):
@@ -51,8 +51,8 @@ def _phases_until(env, seed: int, stop: str, max_steps: int = 120) -> tuple[list
 def test_book_expert_steps_aside_when_one_finger_lands_on_a_taller_neighbour(book_env):
     # Random shelf 8: both neighbours are taller and the y estimate is 3.3 mm off towards the -y one, so only
     # the -y finger lands (on that neighbour's edge); the hand rises and lands again 3 mm towards +y.
-    visited, expert = _phases_until(book_env, 8, "press")
-    assert visited == ["approach", "descend", "retreat", "approach", "descend", "press"], visited
+    visited, expert = _phases_until(book_env, 8, "pivot")
+    assert visited == ["approach", "descend", "retreat", "approach", "descend", "pivot"], visited
     assert np.isclose(expert.press_y - expert.y, STEP_ASIDE)
 
 
@@ -80,6 +80,6 @@ def test_where_the_landing_is_felt_says_which_way_to_land_again():
 def test_book_expert_halves_its_step_between_two_taller_neighbours(book_env):
     # Random shelf 32: both neighbours are taller and the fingers have ~1.5 mm a side between them. Landed on
     # the +y one's edge, the hand steps 3 mm towards -y, lands on the -y one's edge, and steps back 1.5 mm.
-    visited, expert = _phases_until(book_env, 32, "press", max_steps=150)
-    assert visited == ["approach", "descend", "retreat"] * 2 + ["approach", "descend", "press"], visited
+    visited, expert = _phases_until(book_env, 32, "pivot", max_steps=150)
+    assert visited == ["approach", "descend", "retreat"] * 2 + ["approach", "descend", "pivot"], visited
     assert np.isclose(expert.press_y - expert.y, -STEP_ASIDE / 2) and np.isclose(expert.step, STEP_ASIDE / 2)

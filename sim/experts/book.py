@@ -1,12 +1,11 @@
 """The book expert: press the red book's top, pivot it towards the robot, grasp the tilted book, pull it out.
 
 A teleoperator sees the red book's spine and its top to a few millimetres. They bring the closed hand over
-the top just behind the spine, lower it slowly until they feel it land (the arm's lag), press down with a
-controlled force (by lag: the impedance arm presses with stiffness x lead), hold it a moment and drag
-towards themselves: friction at the fingertips pivots the book about its bottom front edge. The squeezed row
-(sim/tasks/book.py) holds the book at the tilt it was left at, so they open, reach the open fingers round the
-part of the book that now stands in front of its neighbours, close, lift its bottom edge over the lip and
-pull it out.
+the top just behind the spine, lower it slowly until they feel it land (the arm's lag), then press down with
+a controlled force (by lag: the impedance arm presses with stiffness x lead) and drag towards themselves:
+friction at the fingertips pivots the book about its bottom front edge. The squeezed row (sim/tasks/book.py)
+holds the book at the tilt it was left at, so they open, reach the open fingers round the part of the book
+that now stands in front of its neighbours, close, lift its bottom edge over the lip and pull it out.
 If the fingers close on nothing (the book fell back upright when they let go of its top), they rise, press
 and drag again, further this time. They see which neighbours stand taller than the red book, so they hover
 above those and press a little to the side away from a taller one. Where they feel the landing tells them
@@ -24,7 +23,6 @@ from __future__ import annotations
 
 import numpy as np
 
-from schema import CONTROL_HZ
 from sim.experts.common import Expert, commanded_pose, perturb_direction, step_toward
 from sim.experts.feel import lag, press_offset_y
 from sim.tasks.book import BOOK_FRONT, HEIGHT, THICK
@@ -48,11 +46,6 @@ FLAT, ONE_FINGER = 3.5 * MM, 7 * MM
 HOVER = 15 * MM  # approach height over the estimated top, or over a taller neighbour's
 TOUCH_LAG = 0.6 * MM  # blocked this far behind a downward command: landed on the top
 PRESS = 10.0  # N: below ~5 N the plates slide over the top without tilting the book
-# Press still this long after the landing before dragging. Dragging the moment it lands, the demos' drag begins
-# where the hand meets the top, and policies that place the hand by eye to a few millimetres began it ~5 mm
-# above the top, too lightly to pivot the book (RESULTS.md, press_n); held, the start of the drag follows the
-# felt press rather than the seen height.
-HOLD_STEPS = round(0.5 * CONTROL_HZ)
 DRAG_SPEED = 0.02  # m/s towards the robot while pressing
 # Drag the top this far in front of the spine: ~27 deg of tilt, which the neighbours hold. At 75 mm (~22 deg)
 # and 85 mm (~23 deg) held-out book 2 fell back upright when the fingers let go of its top.
@@ -142,17 +135,12 @@ class BookExpert(Expert):
                 self.press_y, self.felt_y = self.press_y + move, self.felt_y + move
                 self.last_move = int(np.sign(move))
             elif landed:
-                self.phase, self.held = "press", 0
-        if self.phase in ("press", "pivot"):
-            x = self.press_x if self.phase == "press" else self.spine - self.drag
-            goal, speed, press = np.array([x, self.press_y, tcp[2]]), DRAG_SPEED, PRESS
+                self.phase = "pivot"
+        if self.phase == "pivot":
+            goal, speed, press = np.array([self.spine - self.drag, self.press_y, tcp[2]]), DRAG_SPEED, PRESS
             if not self.touch:  # open loop: along the estimated top, as deep as it believes it presses
                 goal[2], press = self.top + FINGER_BOTTOM - PRESS / STIFFNESS_POS, None
-            if self.phase == "press":
-                self.held += 1
-                if self.held >= HOLD_STEPS:
-                    self.phase = "pivot"
-            elif tcp[0] < self.spine - self.drag + 1 * MM:
+            if tcp[0] < self.spine - self.drag + 1 * MM:
                 self.phase, self.mark = "open", tcp.copy()
         if self.phase == "open":
             self.grip, goal, speed = 0.0, self.mark + [0, 0, OPEN_LIFT], prm.contact_speed

@@ -22,10 +22,14 @@ other_tilt_deg and other_out_mm, the same for whichever other book went furthest
 largest force of the hand on the target book before the policy first opens the gripper: the press
 that pivots it, which too weak lets it fall back upright) and the
 aggregate (successes out of the episodes run, seeds, skin instance). The tables count an evaluation of
-the held-out set only when it ran all of its configurations, and never a diagnostic run.
+the held-out set only when it ran all of its configurations, and never a diagnostic run. `--trace K` also
+writes the first K rollouts step by step to RUN/eval/<name>-cfgN-trace.csv (the TCP, the controller's lag
+behind the hand's target, the gripper command and, for book, the books' progress), from the rollout the
+results row comes from: a trace taken apart from evaluate (another thread count, another skin) need not be.
 """
 from __future__ import annotations
 
+import csv
 import json
 import multiprocessing as mp
 import signal
@@ -109,6 +113,7 @@ def rollout(job: dict) -> dict:
     furthest = {}  # book: the largest tilt and pull-out of the target book and of the others (scene.progress())
     press, opened = -np.inf, False  # book: the hand's largest force on the target book before it first opens
     frames = [] if job["video"] else None
+    trace = [] if job["trace"] else None
     try:
         obs, _ = env.reset(config=job["config"], seed=job["seed"])
         runner.reset(obs["skin"][:5] if "skin" in obs else None)
@@ -141,9 +146,11 @@ def rollout(job: dict) -> dict:
                         commanded.append(action[:2])
                 if m["outside"] <= env.task.scene.tol:  # in line with the holes, not down beside the fixture
                     deepest = max(deepest, m["depth"])
-            if hasattr(env.task.scene, "progress"):
-                for k, v in env.task.scene.progress().items():
-                    furthest[k] = max(furthest.get(k, -np.inf), v)
+            progress = env.task.scene.progress() if hasattr(env.task.scene, "progress") else {}
+            for k, v in progress.items():
+                furthest[k] = max(furthest.get(k, -np.inf), v)
+            if trace is not None:
+                trace.append(trace_row(steps, env.world, action, progress))
             done = terminated or truncated or steps >= job["max_steps"]
         success, failure = info["success"], info["failure"] or (None if info["success"] else "timeout")
     except (ValueError, FloatingPointError, RuntimeError) as e:  # a blow-up is this episode's failure
@@ -156,6 +163,12 @@ def rollout(job: dict) -> dict:
               **face_search(at_face, commanded), **touch_response(first_touch, after_touch),
               **{k: round(float(v), 1) for k, v in furthest.items()},
               **({"press_n": round(float(press), 1)} if np.isfinite(press) else {})}
+    if trace:
+        Path(job["trace"]).parent.mkdir(parents=True, exist_ok=True)
+        with open(job["trace"], "w", newline="") as f:
+            writer = csv.DictWriter(f, fieldnames=list(trace[0]))
+            writer.writeheader()
+            writer.writerows(trace)
     if frames:
         from data.video import write_episode_video
 
@@ -163,6 +176,17 @@ def rollout(job: dict) -> dict:
         write_episode_video(job["video"], episode, caption=f"{job['task']} cfg {job['config_id']} "
                             f"{'success' if success else failure}")
     return result
+
+
+def trace_row(step: int, world, action: np.ndarray, progress: dict) -> dict:
+    """One step of a rollout for --trace: the TCP (mm), the controller's target minus the TCP (mm: the lag a
+    blocked move builds up; the arm presses with stiffness x lag), the gripper command, the task's progress."""
+    from sim.experts.feel import lag
+
+    tcp, behind = world.tcp_pose()[0] * 1000, lag(world) * 1000
+    return {"step": step, **{f"tcp_{a}_mm": round(float(v), 2) for a, v in zip("xyz", tcp)},
+            **{f"lag_{a}_mm": round(float(v), 3) for a, v in zip("xyz", behind)},
+            "gripper": round(float(action[schema.GRIPPER]), 3), **{k: round(float(v), 2) for k, v in progress.items()}}
 
 
 def face_search(offsets: list, commands: list) -> dict:
@@ -244,6 +268,7 @@ def run(
     skin_instance: int = typer.Option(None, help="simulated skin to evaluate with [default: 0; book: a new one, 1]"),
     workers: int = typer.Option(1, help="parallel rollout processes"),
     video: int = typer.Option(0, help="save the first K rollouts as mp4"),
+    trace: int = typer.Option(0, help="save the first K rollouts step by step as csv (TCP, lag, gripper, progress)"),
     name: str = typer.Option(None, help="results file name under RUN/eval/ [default: from the options]"),
     max_steps: int = typer.Option(None, help="cap each episode at N control steps [default: the task's limit]"),
     ablate_skin: bool = typer.Option(False, help="feed a skin policy its reset reading at every step, to test "
@@ -280,7 +305,8 @@ def run(
              "skin_instance": skin_instance, "config_id": cid, "config": cfg,
              "max_steps": max_steps or TASKS[task].max_steps, "ablate_skin": ablate_skin, "ensemble_k": ensemble_k,
              "seed": int(np.random.SeedSequence([RANDOM_CONFIG_SEED_BASE, cid, config_seed]).generate_state(1)[0]),
-             "video": str(out_dir / f"{name}-cfg{cid}.mp4") if i < video else None}
+             "video": str(out_dir / f"{name}-cfg{cid}.mp4") if i < video else None,
+             "trace": str(out_dir / f"{name}-cfg{cid}-trace.csv") if i < trace else None}
             for i, (cid, cfg) in enumerate(configs_for(task, configs, episodes, config_seed))]
     results = []
     pool = mp.get_context("spawn").Pool(workers) if workers > 1 else None

@@ -1,4 +1,5 @@
 """evaluate.py run end to end: a tiny real checkpoint in the real simulator (short capped rollouts)."""
+import csv
 import json
 import signal
 import subprocess
@@ -31,7 +32,7 @@ def evaluate_run(*args):
 
 
 def test_tiny_checkpoint_evaluates_and_worker_count_does_not_matter(tiny_run):
-    common = ["--ckpt", tiny_run, "--episodes", 2, "--max-steps", 4]
+    common = ["--ckpt", tiny_run, "--episodes", 2, "--max-steps", 4, "--trace", 1]
     one = evaluate_run(*common, "--name", "w1")
     two = evaluate_run(*common, "--name", "w2", "--workers", 2)
     assert one.exit_code == 0 and two.exit_code == 0, one.output + two.output
@@ -46,6 +47,11 @@ def test_tiny_checkpoint_evaluates_and_worker_count_does_not_matter(tiny_run):
     assert all(r["deepest_mm"] is None for r in r1["results"])  # nor line up with its slots
     assert all(r["lined_up"] is False for r in r1["results"])
     assert r1["machine"]["pybullet"] == "3.2.7" and r1["machine"]["torch_cpu_kernels"]
+    # --trace 1: the first rollout step by step, the same from either worker count; the second not traced
+    t1, t2 = ((tiny_run / "eval" / f"{n}-cfg0-trace.csv").read_text() for n in ("w1", "w2"))
+    assert t1 == t2 and not (tiny_run / "eval" / "w1-cfg1-trace.csv").exists()
+    header, *rows = t1.splitlines()
+    assert header == "step,tcp_x_mm,tcp_y_mm,tcp_z_mm,lag_x_mm,lag_y_mm,lag_z_mm,gripper" and len(rows) == 4
 
 
 def test_a_rollout_that_blows_up_is_a_failure_not_a_crash(tiny_run, tmp_path):
@@ -136,8 +142,12 @@ def test_touch_response_is_the_move_towards_the_holes_after_the_first_touch():
 def test_a_book_rollout_reports_how_far_the_books_came_and_how_hard_the_red_one_was_pressed(tmp_path):
     book = make_store(tmp_path / "book.zarr", episodes=3, length=12, task="book")
     assert run_train(*train_args(book, tmp_path / "run", 1)).exit_code == 0
-    result = evaluate_run("--ckpt", tmp_path / "run", "--episodes", 1, "--max-steps", 3)
+    result = evaluate_run("--ckpt", tmp_path / "run", "--episodes", 1, "--max-steps", 3, "--trace", 1)
     assert result.exit_code == 0, result.output
     (row,) = json.loads(next((tmp_path / "run" / "eval").glob("*.json")).read_text())["results"]
+    with next((tmp_path / "run" / "eval").glob("*-cfg0-trace.csv")).open() as f:
+        trace = list(csv.DictReader(f))
+    assert len(trace) == row["steps"] == 3  # the books' progress step by step, its largest as in the row
+    assert abs(max(float(t["tilt_deg"]) for t in trace) - row["tilt_deg"]) <= 0.051
     assert row["tilt_deg"] < 1.0 and row["other_tilt_deg"] < 1.0 and row["out_mm"] < 0  # three steps off the shelf
     assert row["press_n"] == 0.0  # the demos' gripper stays closed, so it is measured, and nothing touched the book

@@ -95,6 +95,7 @@ def rollout(job: dict) -> dict:
 
     import visk
     from sim import make_env
+    from sim.experts.feel import lag
 
     torch.set_num_threads(1)  # one core per worker; workers are the parallelism
     key = (job["ckpt"], job["sensors"], job["variation"], job["skin_instance"], job["ensemble_k"])
@@ -150,7 +151,7 @@ def rollout(job: dict) -> dict:
             for k, v in progress.items():
                 furthest[k] = max(furthest.get(k, -np.inf), v)
             if trace is not None:
-                trace.append(trace_row(steps, env.world, action, progress))
+                trace.append(trace_row(steps, env.world.tcp_pose()[0], lag(env.world), action, progress))
             done = terminated or truncated or steps >= job["max_steps"]
         success, failure = info["success"], info["failure"] or (None if info["success"] else "timeout")
     except (ValueError, FloatingPointError, RuntimeError) as e:  # a blow-up is this episode's failure
@@ -178,14 +179,12 @@ def rollout(job: dict) -> dict:
     return result
 
 
-def trace_row(step: int, world, action: np.ndarray, progress: dict) -> dict:
-    """One step of a rollout for --trace: the TCP (mm), the controller's target minus the TCP (mm: the lag a
-    blocked move builds up; the arm presses with stiffness x lag), the gripper command, the task's progress."""
-    from sim.experts.feel import lag
-
-    tcp, behind = world.tcp_pose()[0] * 1000, lag(world) * 1000
-    return {"step": step, **{f"tcp_{a}_mm": round(float(v), 2) for a, v in zip("xyz", tcp)},
-            **{f"lag_{a}_mm": round(float(v), 3) for a, v in zip("xyz", behind)},
+def trace_row(step: int, tcp: np.ndarray, behind: np.ndarray, action: np.ndarray, progress: dict) -> dict:
+    """One step of a rollout for --trace: the TCP (m), the controller's target minus the TCP (m: the lag a
+    blocked move builds up; the arm presses with stiffness x lag), the gripper command, the task's progress;
+    lengths written in mm."""
+    return {"step": step, **{f"tcp_{a}_mm": round(float(v) * 1000, 2) for a, v in zip("xyz", tcp)},
+            **{f"lag_{a}_mm": round(float(v) * 1000, 3) for a, v in zip("xyz", behind)},
             "gripper": round(float(action[schema.GRIPPER]), 3), **{k: round(float(v), 2) for k, v in progress.items()}}
 
 

@@ -148,6 +148,6 @@ def test_a_book_rollout_reports_how_far_the_books_came_and_how_hard_the_red_one_
     with next((tmp_path / "run" / "eval").glob("*-cfg0-trace.csv")).open() as f:
         trace = list(csv.DictReader(f))
     assert len(trace) == row["steps"] == 3  # the books' progress step by step, its largest as in the row
-    assert abs(max(float(t["tilt_deg"]) for t in trace) - row["tilt_deg"]) <= 0.051
+    assert abs(max(float(t["tilt_deg"]) for t in trace) - row["tilt_deg"]) <= 0.056  # rounded to 0.01 and 0.1
     assert row["tilt_deg"] < 1.0 and row["other_tilt_deg"] < 1.0 and row["out_mm"] < 0  # three steps off the shelf
     assert row["press_n"] == 0.0  # the demos' gripper stays closed, so it is measured, and nothing touched the book

@@ -131,7 +131,6 @@ class RackScene:
         return {"tilt_deg": tilt(self.client, book), "out_mm": out_mm(book),
                 "other_tilt_deg": max(tilt(self.client, b) for b in others), "other_out_mm": max(map(out_mm, others))}
 
-
     def hand_force(self) -> float:
         """N: the normal force on the target book from bodies that are not the shelf (the hand's fingers):
         the expert's press lands at ~12 N and eases as the book pivots; the squeeze of its neighbours is
